@@ -1,0 +1,290 @@
+"""Integrators over the one right-hand side of ``mechanics.rhs``.
+
+``advance`` integrates the rig over one sample interval [t0, t1] with constant inputs:
+an adaptive Dormand-Prince 5(4) method for the non-stiff dynamics, switching to an
+L-stable Rosenbrock 2(3) method (Shampine & Reichelt's ode23s, numerical Jacobian) where
+the dynamics turn stiff, e.g. near the eccentric pole that the undamped model reaches in a
+light-load quick release (../shared/NOTES.md: dVdF_ecc = 4.5e4 m/(s N) gives eigenvalues
+of order 1e8 1/s there; fixed-step explicit schemes blow up). Lift-off and landing are
+located in time on a cubic Hermite interpolant of the accepted step, the phase switches and
+the integration restarts at the event, so no event is stepped over.
+
+All kernels compile with numba when available (``_jit``).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import jit
+from .mechanics import (
+    P_FREE, P_RESTING, X_SUPPORT, lift_off_margin, rhs,
+)
+
+# Dormand-Prince 5(4) coefficients
+C2, C3, C4, C5 = 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0
+A21 = 1.0 / 5.0
+A31, A32 = 3.0 / 40.0, 9.0 / 40.0
+A41, A42, A43 = 44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0
+A51, A52, A53, A54 = 19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0
+A61, A62, A63, A64, A65 = 9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0
+B1, B3, B4, B5, B6 = 35.0 / 384.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0
+E1, E3, E4, E5, E6, E7 = (71.0 / 57600.0, -71.0 / 16695.0, 71.0 / 1920.0, -17253.0 / 339200.0,
+                          22.0 / 525.0, -1.0 / 40.0)
+# ode23s constants
+ROS_D = 1.0 / (2.0 + math.sqrt(2.0))
+ROS_E32 = 6.0 + math.sqrt(2.0)
+
+N = 4
+H_MIN = 1e-13        # s, below this a step is taken regardless of the error (never seen in practice)
+STIFF_H = 2e-6       # s, a DOPRI5 step this small signals stiffness -> Rosenbrock
+# Error scale per state (a, l_CE, x, v): sc_i = rtol (SCALE_i + |y_i|)
+SCALE = np.array([1e-2, 1e-4, 1e-4, 1e-3])
+
+
+@jit
+def _err_norm(e, y0, y1, rtol):
+    s = 0.0
+    for i in range(N):
+        sc = rtol * (SCALE[i] + max(abs(y0[i]), abs(y1[i])))
+        r = e[i] / sc
+        s += r * r
+    return math.sqrt(s / N)
+
+
+@jit
+def _dopri_step(y, f0, h, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt, y1, err):
+    for i in range(N):
+        yt[i] = y[i] + h * A21 * f0[i]
+    rhs(yt, stim, phase, P, flags, k2)
+    for i in range(N):
+        yt[i] = y[i] + h * (A31 * f0[i] + A32 * k2[i])
+    rhs(yt, stim, phase, P, flags, k3)
+    for i in range(N):
+        yt[i] = y[i] + h * (A41 * f0[i] + A42 * k2[i] + A43 * k3[i])
+    rhs(yt, stim, phase, P, flags, k4)
+    for i in range(N):
+        yt[i] = y[i] + h * (A51 * f0[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i])
+    rhs(yt, stim, phase, P, flags, k5)
+    for i in range(N):
+        yt[i] = y[i] + h * (A61 * f0[i] + A62 * k2[i] + A63 * k3[i] + A64 * k4[i] + A65 * k5[i])
+    rhs(yt, stim, phase, P, flags, k6)
+    for i in range(N):
+        y1[i] = y[i] + h * (B1 * f0[i] + B3 * k3[i] + B4 * k4[i] + B5 * k5[i] + B6 * k6[i])
+    rhs(y1, stim, phase, P, flags, f1)
+    for i in range(N):
+        err[i] = h * (E1 * f0[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * f1[i])
+    return 7
+
+
+@jit
+def _solve4(W, b, out):
+    """Solve W out = b (4x4, Gaussian elimination with partial pivoting; W, b are overwritten)."""
+    for c in range(N):
+        p = c
+        for r in range(c + 1, N):
+            if abs(W[r, c]) > abs(W[p, c]):
+                p = r
+        if p != c:
+            for k in range(N):
+                W[c, k], W[p, k] = W[p, k], W[c, k]
+            b[c], b[p] = b[p], b[c]
+        piv = W[c, c]
+        if piv == 0.0:
+            piv = 1e-300
+        for r in range(c + 1, N):
+            m = W[r, c] / piv
+            if m != 0.0:
+                for k in range(c, N):
+                    W[r, k] -= m * W[c, k]
+                b[r] -= m * b[c]
+    for r in range(N - 1, -1, -1):
+        s = b[r]
+        for k in range(r + 1, N):
+            s -= W[r, k] * out[k]
+        d = W[r, r]
+        out[r] = s / (d if d != 0.0 else 1e-300)
+
+
+@jit
+def _jacobian(y, f0, stim, phase, P, flags, J, yt, ft):
+    for j in range(N):
+        for i in range(N):
+            yt[i] = y[i]
+        d = 1.5e-8 * max(abs(y[j]), SCALE[j])
+        yt[j] = y[j] + d
+        rhs(yt, stim, phase, P, flags, ft)
+        for i in range(N):
+            J[i, j] = (ft[i] - f0[i]) / d
+    return N
+
+
+@jit
+def _ros_step(y, f0, h, J, stim, phase, P, flags, k1, k2, k3, f1, f2, yt, y1, err, W, b):
+    """One ode23s step (Shampine & Reichelt 1997), autonomous form. Returns rhs evaluations."""
+    hd = h * ROS_D
+    # k1 = W^-1 f0
+    for i in range(N):
+        for j in range(N):
+            W[i, j] = (1.0 if i == j else 0.0) - hd * J[i, j]
+        b[i] = f0[i]
+    _solve4(W, b, k1)
+    for i in range(N):
+        yt[i] = y[i] + 0.5 * h * k1[i]
+    rhs(yt, stim, phase, P, flags, f1)
+    for i in range(N):
+        for j in range(N):
+            W[i, j] = (1.0 if i == j else 0.0) - hd * J[i, j]
+        b[i] = f1[i] - k1[i]
+    _solve4(W, b, k2)
+    for i in range(N):
+        k2[i] += k1[i]
+        y1[i] = y[i] + h * k2[i]
+    rhs(y1, stim, phase, P, flags, f2)
+    for i in range(N):
+        for j in range(N):
+            W[i, j] = (1.0 if i == j else 0.0) - hd * J[i, j]
+        b[i] = f2[i] - ROS_E32 * (k2[i] - f1[i]) - 2.0 * (k1[i] - f0[i])
+    _solve4(W, b, k3)
+    for i in range(N):
+        err[i] = h / 6.0 * (k1[i] - 2.0 * k2[i] + k3[i])
+    return 2
+
+
+@jit
+def _hermite(y0, f0, y1, f1, h, s, out):
+    """Cubic Hermite interpolant at theta = s in [0, 1] of a step of size h."""
+    h00 = (1.0 + 2.0 * s) * (1.0 - s) ** 2
+    h10 = s * (1.0 - s) ** 2
+    h01 = s * s * (3.0 - 2.0 * s)
+    h11 = s * s * (s - 1.0)
+    for i in range(N):
+        out[i] = h00 * y0[i] + h10 * h * f0[i] + h01 * y1[i] + h11 * h * f1[i]
+
+
+@jit
+def _event_value(y, phase, P, flags):
+    if phase == P_RESTING:
+        return lift_off_margin(y, P, flags)
+    if phase == P_FREE:
+        return y[2] - P[X_SUPPORT]   # >= 0: the load is back on its support
+    return -1.0
+
+
+@jit
+def advance(y, t0, t1, stim, phase, P, flags, h, rtol, stats):
+    """Integrate y in place from t0 to t1 with constant STIM, handling lift-off and landing.
+
+    Returns (phase, h_next). stats (float64[6]) accumulates: [0] rhs evaluations, [1] accepted
+    steps, [2] rejected steps, [3] Rosenbrock steps, [4] time of the last lift-off in this
+    interval (nan if none), [5] time of the last landing (nan if none).
+    """
+    f0 = np.empty(N)
+    k2 = np.empty(N); k3 = np.empty(N); k4 = np.empty(N); k5 = np.empty(N); k6 = np.empty(N)
+    f1 = np.empty(N); yt = np.empty(N); y1 = np.empty(N); err = np.empty(N); ye = np.empty(N)
+    J = np.empty((N, N)); W = np.empty((N, N)); b = np.empty(N); ft = np.empty(N)
+    stats[4] = np.nan
+    stats[5] = np.nan
+    t = t0
+    rhs(y, stim, phase, P, flags, f0)
+    stats[0] += 1
+    stiff = h < 0.0           # a negative hint carries "stiff" over from the previous interval
+    h = abs(h)
+    if h <= 0.0 or not math.isfinite(h):
+        h = 1e-4
+    g0 = _event_value(y, phase, P, flags)
+    n_iter = 0
+    while t < t1 and n_iter < 10_000_000:
+        n_iter += 1
+        last = False
+        h_untruncated = h
+        if t + h >= t1 - 1e-15 * max(1.0, abs(t1)):
+            h = t1 - t
+            last = True
+        if stiff:
+            stats[0] += _jacobian(y, f0, stim, phase, P, flags, J, yt, ft)
+            stats[0] += _ros_step(y, f0, h, J, stim, phase, P, flags, k2, k3, k4, k5, f1, yt, y1, err, W, b)
+            en = _err_norm(err, y, y1, rtol)   # f1 now holds rhs(y1)
+            order = 3.0
+        else:
+            stats[0] += _dopri_step(y, f0, h, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt, y1, err) - 1
+            en = _err_norm(err, y, y1, rtol)
+            order = 5.0
+        finite = True
+        for i in range(N):
+            if not math.isfinite(y1[i]):
+                finite = False
+        if not finite:
+            en = 1e10
+        if en <= 1.0 or h <= H_MIN:
+            if stiff:
+                stats[3] += 1
+            stats[1] += 1
+            t_new = t1 if last else t + h
+            g1 = _event_value(y1, phase, P, flags)
+            # lift-off: margin crosses from <= 0 to > 0; landing: x crosses back to the support
+            crossed = (phase == P_RESTING and g0 <= 0.0 and g1 > 0.0) or \
+                      (phase == P_FREE and g0 < 0.0 and g1 >= 0.0)
+            if crossed:
+                lo, hi = 0.0, 1.0
+                for _ in range(60):
+                    mid = 0.5 * (lo + hi)
+                    _hermite(y, f0, y1, f1, h, mid, ye)
+                    gm = _event_value(ye, phase, P, flags)
+                    if (phase == P_RESTING and gm > 0.0) or (phase == P_FREE and gm >= 0.0):
+                        hi = mid
+                    else:
+                        lo = mid
+                _hermite(y, f0, y1, f1, h, hi, ye)
+                for i in range(N):
+                    y[i] = ye[i]
+                t = t + hi * h
+                if phase == P_RESTING:
+                    phase = P_FREE
+                    y[3] = 0.0
+                    stats[4] = t
+                else:
+                    phase = P_RESTING
+                    y[2] = P[X_SUPPORT]
+                    y[3] = 0.0
+                    stats[5] = t
+                rhs(y, stim, phase, P, flags, f0)
+                stats[0] += 1
+                g0 = _event_value(y, phase, P, flags)
+                if phase == P_RESTING and g0 > 0.0:
+                    # landed while the MTC still pulls harder than the weight: lift off again
+                    phase = P_FREE
+                    stats[4] = t
+                    rhs(y, stim, phase, P, flags, f0)
+                    g0 = _event_value(y, phase, P, flags)
+                h = max(h * 0.5, 1e-7)
+                continue
+            for i in range(N):
+                y[i] = y1[i]
+                f0[i] = f1[i]
+            g0 = g1
+            t = t_new
+            fac = 5.0 if en == 0.0 else min(5.0, max(0.2, 0.9 * en ** (-1.0 / order)))
+            h_prop = h * fac
+            if stiff:
+                # back to the explicit method once its stability limit (|h lambda| < ~3.3)
+                # allows a comparable step: spectral radius bounded by the inf-norm of J
+                rho = 0.0
+                for i in range(N):
+                    s = 0.0
+                    for j in range(N):
+                        s += abs(J[i, j])
+                    rho = max(rho, s)
+                if rho * h_prop < 3.0:
+                    stiff = False
+            # the last step was cut to end on t1: hand on the untruncated proposal as the hint
+            h = max(h_prop, h_untruncated) if last else h_prop
+        else:
+            stats[2] += 1
+            h = h * max(0.1, 0.9 * en ** (-1.0 / order))
+            if not stiff and h < STIFF_H:
+                stiff = True
+    if stiff:
+        return phase, -h
+    return phase, h

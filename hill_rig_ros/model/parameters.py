@@ -1,0 +1,447 @@
+"""Parameters of the MTC, the rig, the instruments and the protocol (SI units).
+
+Günther, Schmitt & Wank (2007), Table 2. Every dataclass is frozen; derived constants
+(K_SEE,nl, K_SEE,l, nu_SEE, K_PEE, d_SE,max, v_max,0, dVdF_*) are properties computed from
+the input parameters, never stored. ``load_config`` reads ``config/table2.yaml`` (or another
+file of the same shape) and validates every value with an exact message: which key, which
+value, what is allowed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+__all__ = [
+    "Mode", "Variant", "Activation", "HillActivation", "Phase",
+    "MuscleParameters", "HatzeParameters", "RigParameters", "InstrumentParameters",
+    "ProtocolDefaults", "ModePlanDefaults", "Extensions", "Config",
+    "load_config", "default_config_path", "ConfigError",
+]
+
+
+class Mode(str, enum.Enum):
+    """Contraction mode of the rig (Sect. 2.1, Fig. 3: state of the trigger T)."""
+    ISOMETRIC = "isometric"
+    CONCENTRIC = "concentric"
+    QUICK_RELEASE = "quick_release"
+
+
+class Variant(str, enum.Enum):
+    """Damping variant of the contraction dynamics (Sects. 2.2.4-2.2.6, Fig. 11)."""
+    NONE = "none"
+    PARALLEL_DAMPING = "parallel_damping"                          # Eqs. 16-20
+    SERIAL_DAMPING_CONSTANT = "serial_damping_constant"            # Eqs. 21-22
+    SERIAL_DAMPING_FORCE_DEPENDENT = "serial_damping_force_dependent"  # Eqs. 23-24
+    EXTERNAL_DAMPING = "external_damping"                          # d_ext on the load
+
+
+class Activation(str, enum.Enum):
+    """Activation dynamics: Eq. 1 (Zajac with q0) or Hatze's length-dependent form."""
+    ZAJAC = "zajac"
+    HATZE = "hatze"
+
+
+class HillActivation(str, enum.Enum):
+    """Activation dependence of the Hill parameters: Eqs. 12-13 (paper) or 10-11."""
+    PAPER = "paper"
+    VAN_SOEST_BOBBERT = "van_soest_bobbert"
+
+
+class Phase(str, enum.Enum):
+    """Mechanical phase of the load path."""
+    CLAMPED = "clamped"    # isometric: path fixed to the force transducer
+    HELD = "held"          # electromagnet holds the load where it is
+    RESTING = "resting"    # load rests on its support (clamp against the fixed bar)
+    FREE = "free"          # load hangs on the MTC and moves
+
+
+class ConfigError(ValueError):
+    """A parameter file or value is invalid (subclass of ValueError)."""
+
+
+def _p(unit: str, lo: float | None, hi: float | None, doc: str, *, lo_open: bool = False,
+       hi_open: bool = False, default: Any = dataclasses.MISSING) -> Any:
+    """A dataclass field carrying its unit, allowed range and meaning."""
+    meta = {"unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "doc": doc}
+    return field(default=default, metadata=meta)
+
+
+def _range_text(f: dataclasses.Field) -> str:
+    m = f.metadata
+    lo, hi = m["lo"], m["hi"]
+    parts = []
+    if lo is not None:
+        parts.append(f"{lo:g} {'<' if m['lo_open'] else '<='} ")
+    parts.append(f.name)
+    if hi is not None:
+        parts.append(f" {'<' if m['hi_open'] else '<='} {hi:g}")
+    unit = m["unit"]
+    return "".join(parts) + (f" ({unit})" if unit and unit != "1" else "")
+
+
+def check_value(owner: str, f: dataclasses.Field, value: Any) -> float:
+    """Validate one numeric value against its field's range; return it as float."""
+    m = f.metadata
+    name = f"{owner}.{f.name}"
+    if isinstance(value, str):  # PyYAML reads 1e3 (no sign, no dot) as a string
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{name} = {value!r} is not a number; allowed: {_range_text(f)}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(f"{name} = {value!r} is not finite; allowed: {_range_text(f)}")
+    lo, hi = m["lo"], m["hi"]
+    bad_lo = lo is not None and (v <= lo if m["lo_open"] else v < lo)
+    bad_hi = hi is not None and (v >= hi if m["hi_open"] else v > hi)
+    if bad_lo or bad_hi:
+        raise ConfigError(f"{name} = {value!r} is out of range; allowed: {_range_text(f)}")
+    return v
+
+
+class _Validated:
+    """Mixin: validate numeric fields against their metadata in __post_init__."""
+
+    _section = ""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            if "unit" in f.metadata:
+                object.__setattr__(self, f.name, check_value(self._section, f, getattr(self, f.name)))
+        self._check_relations()
+
+    def _check_relations(self) -> None:
+        pass
+
+    @classmethod
+    def describe(cls) -> dict[str, dict[str, Any]]:
+        """Field name -> {unit, range, doc}: for CLI help, node parameter descriptors, docs."""
+        return {f.name: {"unit": f.metadata["unit"], "range": _range_text(f), "doc": f.metadata["doc"]}
+                for f in dataclasses.fields(cls) if "unit" in f.metadata}
+
+
+@dataclass(frozen=True)
+class MuscleParameters(_Validated):
+    """Table 2 of Günther et al. (2007): the lumped piglet calf MTC (SI units)."""
+    _section = "muscle"
+    tau_q_s: float = _p("s", 0.0, 1.0, "time constant of rising activation (Eq. 1)", lo_open=True)
+    beta_q: float = _p("1", 0.0, 10.0, "ratio rise/fall time constant (Eq. 1)", lo_open=True)
+    q0: float = _p("1", 0.0, 0.5, "minimum activation (Eq. 1)", lo_open=True)
+    F_max_N: float = _p("N", 0.0, 1e5, "maximum isometric force", lo_open=True)
+    l_CE_opt_m: float = _p("m", 0.0, 1.0, "optimal CE length", lo_open=True)
+    dW_des: float = _p("1", 0.0, 2.0, "width of the descending limb of F_isom (Eq. 5)", lo_open=True)
+    nu_CE_des: float = _p("1", 0.5, 10.0, "exponent of the descending limb (Eq. 5)")
+    dW_asc: float = _p("1", 0.0, 2.0, "width of the ascending limb of F_isom (Eq. 5)", lo_open=True)
+    nu_CE_asc: float = _p("1", 0.5, 10.0, "exponent of the ascending limb (Eq. 5)")
+    A_rel0: float = _p("1", 0.0, 5.0, "maximum of A_rel (Eq. 6)", lo_open=True)
+    B_rel0_per_s: float = _p("1/s", 0.0, 100.0, "maximum of B_rel (Eq. 6)", lo_open=True)
+    S_ecc: float = _p("1", 1.0, 10.0, "slope step of F(v) at v = 0 (Sect. 2.2.3)")
+    F_ecc: float = _p("1", 1.0, 5.0, "eccentric pole / isometric force (Sect. 2.2.3)", lo_open=True)
+    L_PEE0: float = _p("1", 0.0, 2.0, "PEE rest length / l_CE,opt (Eq. 14)", lo_open=True)
+    nu_PEE: float = _p("1", 1.0, 10.0, "PEE exponent (Eq. 14)")
+    F_PEE: float = _p("1", 0.0, 10.0, "PEE force / F_max at (1 + dW_des) l_CE,opt (Eq. 14)")
+    l_SEE0_m: float = _p("m", 0.0, 1.0, "SEE rest length (Eq. 4)", lo_open=True)
+    dU_SEE_nll: float = _p("1", 0.0, 2.0, "relative SEE stretch at the non-linear/linear transition (Eq. 4)", lo_open=True)
+    dU_SEE_l: float = _p("1", 0.0, 2.0, "relative stretch of the linear SEE part per dF_SEE0 (Eq. 4)", lo_open=True)
+    dF_SEE0_N: float = _p("N", 0.0, 1e5, "SEE force at the transition (Eq. 4)", lo_open=True)
+    d_PE_N_s_per_m: float = _p("N s/m", 0.0, 1e4, "constant parallel damping d_PE (Eq. 16)")
+    d_SE_N_s_per_m: float = _p("N s/m", 0.0, 1e4, "constant serial damping d_SE (Eq. 21)")
+    D_SE: float = _p("1", 0.0, 1.0, "scale of d_SE,max (Eq. 23)")
+    R_SE: float = _p("1", 0.0, 1.0, "minimum of d_SE / d_SE,max (Eq. 23)")
+    F_EPS: float = _p("1", 0.0, 1e-3, "numerical lower bound of F_isom (Sect. 2.2.3)", lo_open=True)
+    dVdF_con_factor: float = _p("1", 0.0, 1e8, "dVdF_con / (F_max l_CE,opt B_rel0 / A_rel0) (Sect. 2.2.3)", lo_open=True)
+    dVdF_ecc_factor: float = _p("1", 0.0, 1e8, "dVdF_ecc / (F_max l_CE,opt B_rel0 / A_rel0) (Sect. 2.2.3)", lo_open=True)
+    hill_activation: HillActivation = HillActivation.PAPER
+
+    def _check_relations(self) -> None:
+        try:
+            object.__setattr__(self, "hill_activation", HillActivation(self.hill_activation))
+        except ValueError:
+            raise ConfigError(f"muscle.hill_activation = {self.hill_activation!r} is unknown; allowed: "
+                              + ", ".join(h.value for h in HillActivation)) from None
+        if self.nu_SEE < 1.0:
+            raise ConfigError(f"muscle.dU_SEE_nll / muscle.dU_SEE_l = {self.nu_SEE:g} (nu_SEE) is out of "
+                              "range; allowed: nu_SEE >= 1 (Eq. 4 must be convex)")
+
+    # --- derived constants (Eq. 4, Eq. 14, Eq. 23, Table 2 footnotes) ---------------------
+    @property
+    def nu_SEE(self) -> float:
+        """Eq. 4: exponent of the non-linear SEE part, dU_SEE,nll / dU_SEE,l."""
+        return self.dU_SEE_nll / self.dU_SEE_l
+
+    @property
+    def l_SEE_nll_m(self) -> float:
+        """Eq. 4: SEE length at the non-linear/linear transition (m)."""
+        return (1.0 + self.dU_SEE_nll) * self.l_SEE0_m
+
+    @property
+    def K_SEE_nl(self) -> float:
+        """Eq. 4: factor of the non-linear SEE part (N/m^nu_SEE)."""
+        return self.dF_SEE0_N / (self.dU_SEE_nll * self.l_SEE0_m) ** self.nu_SEE
+
+    @property
+    def K_SEE_l_N_per_m(self) -> float:
+        """Eq. 4: stiffness of the linear SEE part (N/m)."""
+        return self.dF_SEE0_N / (self.dU_SEE_l * self.l_SEE0_m)
+
+    @property
+    def l_PEE0_m(self) -> float:
+        """Eq. 14: PEE rest length (m)."""
+        return self.L_PEE0 * self.l_CE_opt_m
+
+    @property
+    def K_PEE(self) -> float:
+        """Eq. 14: PEE factor (N/m^nu_PEE)."""
+        return self.F_PEE * self.F_max_N / (self.l_CE_opt_m * (self.dW_des + 1.0 - self.L_PEE0)) ** self.nu_PEE
+
+    @property
+    def d_SE_max_N_s_per_m(self) -> float:
+        """Eq. 23: d_SE,max = D_SE F_max A_rel0 / (l_CE,opt B_rel0) (N s/m)."""
+        return self.D_SE * self.F_max_N * self.A_rel0 / (self.l_CE_opt_m * self.B_rel0_per_s)
+
+    @property
+    def v_max0_m_per_s(self) -> float:
+        """Table 2 footnote a: v_max,0 = B_rel0 / A_rel0 l_CE,opt (m/s)."""
+        return self.B_rel0_per_s / self.A_rel0 * self.l_CE_opt_m
+
+    @property
+    def dVdF_con(self) -> float:
+        """Sect. 2.2.3: slope of the linear continuation for F_CE < 0 (m/(s N))."""
+        return self.dVdF_con_factor * self.F_max_N * self.l_CE_opt_m * self.B_rel0_per_s / self.A_rel0
+
+    @property
+    def dVdF_ecc(self) -> float:
+        """Sect. 2.2.3: slope of the linear eccentric continuation (m/(s N))."""
+        return self.dVdF_ecc_factor * self.F_max_N * self.l_CE_opt_m * self.B_rel0_per_s / self.A_rel0
+
+
+@dataclass(frozen=True)
+class HatzeParameters(_Validated):
+    """Hatze's length-dependent activation as used by Kleinbach et al. (2017)."""
+    _section = "hatze"
+    m_per_s: float = _p("1/s", 0.0, 1e3, "rate constant of gamma", lo_open=True, default=11.3)
+    c_mol_per_l: float = _p("mol/l", 0.0, 1.0, "Hatze's c", lo_open=True, default=1.373e-4)
+    eta_l_per_mol: float = _p("l/mol", 0.0, 1e9, "Hatze's eta", lo_open=True, default=5.27e4)
+    k: float = _p("1", 1.0, 100.0, "length-dependence constant of rho", lo_open=True, default=2.9)
+    nu: float = _p("1", 0.5, 10.0, "exponent", default=3.0)
+    q0: float = _p("1", 0.0, 0.5, "minimum activation", lo_open=True, default=0.005)
+
+
+@dataclass(frozen=True)
+class RigParameters(_Validated):
+    """The rig of Sect. 2.1 / Fig. 3 (SI units)."""
+    _section = "rig"
+    l_m0_m: float = _p("m", 0.0, 1.0, "typical model MTC length l_m,0 (Sect. 3.1)", lo_open=True, default=0.0615)
+    g_m_per_s2: float = _p("m/s^2", 0.0, 100.0, "gravitational acceleration", default=9.81)
+    d_ext_N_s_per_m: float = _p("N s/m", 0.0, 1e4, "external damping on the load (Fig. 11)", default=6.0)
+
+
+@dataclass(frozen=True)
+class InstrumentParameters(_Validated):
+    """Encoder and strain-gauge transducer of Sect. 2.1.1 (SI units)."""
+    _section = "instruments"
+    sample_rate_hz: float = _p("Hz", 1000.0, 1000.0, "DAQ sample rate (fixed: the core steps 1 ms)", default=1000.0)
+    encoder_counts_per_rev: float = _p("1", 1.0, 1e9, "encoder counts per revolution", default=20000)
+    reel_circumference_m: float = _p("m", 0.0, 10.0, "reel circumference", lo_open=True, default=0.1)
+    transducer_range_N: float = _p("N", 0.0, 1e5, "+/- range of the strain gauge", lo_open=True, default=100.0)
+    transducer_resolution_N: float = _p("N", 0.0, 100.0, "ADC step of the force reading", lo_open=True,
+                                        default=200.0 / 65536.0)
+    transducer_noise_sd_N: float = _p("N", 0.0, 100.0, "amplifier noise standard deviation", default=0.01)
+    transducer_compliance_m_per_N: float = _p("m/N", 0.0, 1e-3, "transducer compliance (isometric set-up)",
+                                              default=0.5e-6)
+
+    def _check_relations(self) -> None:
+        if self.encoder_counts_per_rev != int(self.encoder_counts_per_rev):
+            raise ConfigError(f"instruments.encoder_counts_per_rev = {self.encoder_counts_per_rev!r} "
+                              "is not an integer; allowed: integer counts per revolution >= 1")
+        object.__setattr__(self, "encoder_counts_per_rev", int(self.encoder_counts_per_rev))
+
+    @property
+    def encoder_resolution_m(self) -> float:
+        """Load displacement per encoder count (m): 0.1 m / 20000 = 5 um."""
+        return self.reel_circumference_m / self.encoder_counts_per_rev
+
+
+@dataclass(frozen=True)
+class ModePlanDefaults:
+    """Default timing of one mode's trials (s, from the trial start)."""
+    stim_on_s: float
+    stim_duration_s: float
+    duration_s: float
+    release_s: float | None = None
+
+
+@dataclass(frozen=True)
+class ProtocolDefaults:
+    """The paper's protocol (Sect. 2.1.2) and the default start lengths."""
+    isometric_lengths_rel: tuple[float, ...] = (0.85, 0.88, 0.91, 0.94, 0.97, 1.00, 1.03, 1.06, 1.08, 1.10)
+    loads_kg: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0, 1.4, 1.8)
+    concentric_start_rel: float = 0.97
+    quick_release_start_rel: float = 1.0
+    isometric: ModePlanDefaults = ModePlanDefaults(0.1, 2.0, 3.0)
+    concentric: ModePlanDefaults = ModePlanDefaults(0.0, 1.0, 1.2)
+    quick_release: ModePlanDefaults = ModePlanDefaults(0.0, 1.5, 1.6, 1.0)
+
+    def plan_defaults(self, mode: Mode) -> ModePlanDefaults:
+        return {Mode.ISOMETRIC: self.isometric, Mode.CONCENTRIC: self.concentric,
+                Mode.QUICK_RELEASE: self.quick_release}[Mode(mode)]
+
+
+@dataclass(frozen=True)
+class Extensions:
+    """Model extensions beyond the paper's variants; all off by default.
+
+    The model lab's candidate mechanisms ``coulomb_friction``, ``series_compliance`` and
+    ``activation_length_dependent`` are these switches.
+    """
+    coulomb_friction_N: float = 0.0          # N, dry friction on the load / reel (moving load only)
+    series_compliance_m_per_N: float = 0.0   # m/N, wire-and-reel compliance (concentric, quick-release)
+    activation: Activation = Activation.ZAJAC
+
+    def __post_init__(self) -> None:
+        for name, hi in (("coulomb_friction_N", 100.0), ("series_compliance_m_per_N", 1e-2)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0.0 <= v <= hi:
+                raise ValueError(f"extensions.{name} = {v!r} is out of range; allowed: 0 <= {name} <= {hi:g}")
+            object.__setattr__(self, name, float(v))
+        try:
+            object.__setattr__(self, "activation", Activation(self.activation))
+        except ValueError:
+            raise ValueError(f"extensions.activation = {self.activation!r} is unknown; allowed: "
+                             + ", ".join(a.value for a in Activation)) from None
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything a simulation needs; ``source`` is the file it came from (or None)."""
+    muscle: MuscleParameters
+    hatze: HatzeParameters = HatzeParameters()
+    rig: RigParameters = RigParameters()
+    instruments: InstrumentParameters = InstrumentParameters()
+    protocol: ProtocolDefaults = ProtocolDefaults()
+    source: str | None = None
+
+    def replace_muscle(self, **changes: Any) -> "Config":
+        return dataclasses.replace(self, muscle=dataclasses.replace(self.muscle, **changes))
+
+
+def default_config_path() -> Path:
+    """config/table2.yaml from the source tree, or from the installed share directory."""
+    here = Path(__file__).resolve()
+    candidates = [here.parents[2] / "config" / "table2.yaml"]
+    try:  # installed as a ROS package: <prefix>/share/hill_rig_ros/config/table2.yaml
+        import sys
+        candidates.append(Path(sys.prefix) / "share" / "hill_rig_ros" / "config" / "table2.yaml")
+    except Exception:  # pragma: no cover
+        pass
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise FileNotFoundError("config/table2.yaml not found (looked in: " + ", ".join(map(str, candidates)) + ")")
+
+
+def _section(data: Mapping[str, Any], cls: type, name: str, src: str, *, required: bool = True) -> Any:
+    raw = data.get(name)
+    if raw is None:
+        if required:
+            raise ConfigError(f"{src}: section '{name}' is missing")
+        return cls()
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{src}: section '{name}' must be a mapping, got {type(raw).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if not f.name.startswith("_")}
+    unknown = sorted(set(raw) - set(fields))
+    if unknown:
+        raise ConfigError(f"{src}: unknown key(s) {', '.join(name + '.' + u for u in unknown)}; "
+                          f"allowed: {', '.join(sorted(fields))}")
+    kwargs = {}
+    for fname, f in fields.items():
+        if fname in raw:
+            kwargs[fname] = raw[fname]
+        elif required and f.default is dataclasses.MISSING:
+            m = f.metadata
+            raise ConfigError(f"{src}: {name}.{fname} is missing ({m.get('doc', '')}; "
+                              f"allowed: {_range_text(f) if 'unit' in m else 'see docs'})")
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{src}: {exc}") from None
+    except ValueError as exc:  # enum values
+        raise ConfigError(f"{src}: {name}: {exc}") from None
+
+
+def _protocol(raw: Any, src: str) -> ProtocolDefaults:
+    if raw is None:
+        return ProtocolDefaults()
+    base = ProtocolDefaults()
+    kw: dict[str, Any] = {}
+    for key in ("isometric_lengths_rel", "loads_kg"):
+        if key in raw:
+            vals = raw[key]
+            if not isinstance(vals, (list, tuple)) or not vals or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+                    for v in vals):
+                raise ConfigError(f"{src}: protocol.{key} = {vals!r}; allowed: non-empty list of positive numbers")
+            kw[key] = tuple(float(v) for v in vals)
+    for key in ("concentric_start_rel", "quick_release_start_rel"):
+        if key in raw:
+            v = raw[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.5 <= v <= 1.5):
+                raise ConfigError(f"{src}: protocol.{key} = {v!r} is out of range; allowed: 0.5 <= {key} <= 1.5")
+            kw[key] = float(v)
+    for mode in Mode:
+        if mode.value in raw:
+            d = raw[mode.value]
+            old = base.plan_defaults(mode)
+            try:
+                vals = {k: (None if d.get(k, getattr(old, k)) is None else float(d.get(k, getattr(old, k))))
+                        for k in ("stim_on_s", "stim_duration_s", "duration_s", "release_s")}
+            except (TypeError, ValueError, AttributeError):
+                raise ConfigError(f"{src}: protocol.{mode.value} = {d!r}; allowed: mapping of "
+                                  "stim_on_s, stim_duration_s, duration_s, release_s (s)") from None
+            unknown = sorted(set(d) - {"stim_on_s", "stim_duration_s", "duration_s", "release_s"})
+            if unknown:
+                raise ConfigError(f"{src}: unknown key(s) protocol.{mode.value}.{', '.join(unknown)}")
+            kw[mode.value] = ModePlanDefaults(**vals)
+    unknown = sorted(set(raw) - {f.name for f in dataclasses.fields(ProtocolDefaults)})
+    if unknown:
+        raise ConfigError(f"{src}: unknown key(s) in protocol: {', '.join(unknown)}")
+    return ProtocolDefaults(**kw)
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load and validate a parameter file (default ``config/table2.yaml``).
+
+    Raises ConfigError (a ValueError) naming file, key, value and allowed range.
+    """
+    p = Path(path) if path is not None else default_config_path()
+    src = str(p)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{src}: parameter file not found") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{src}: not valid YAML: {exc}") from None
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{src}: top level must be a mapping")
+    fmt = data.get("format", "hill-rig-params/1")
+    if fmt != "hill-rig-params/1":
+        raise ConfigError(f"{src}: format = {fmt!r}; allowed: 'hill-rig-params/1'")
+    unknown = sorted(set(data) - {"format", "muscle", "hatze", "rig", "instruments", "protocol"})
+    if unknown:
+        raise ConfigError(f"{src}: unknown section(s) {', '.join(unknown)}")
+    return Config(
+        muscle=_section(data, MuscleParameters, "muscle", src),
+        hatze=_section(data, HatzeParameters, "hatze", src, required=False),
+        rig=_section(data, RigParameters, "rig", src, required=False),
+        instruments=_section(data, InstrumentParameters, "instruments", src, required=False),
+        protocol=_protocol(data.get("protocol"), src),
+        source=src,
+    )

@@ -1,0 +1,250 @@
+"""The rig as a device: a stepper that advances MTC + load by one 1 ms sample.
+
+``Rig`` is what the ROS rig node calls at 1 kHz; ``trial.simulate_trial`` drives the same
+``integrate.advance`` over a whole trial. Validation happens here, at the boundary: the
+kernels below assume valid input.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+
+from . import elements as el
+from .integrate import advance
+from .mechanics import (
+    LOPT, P_CLAMPED, P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin,
+    mtc_length, pack,
+)
+from .parameters import Activation, Config, Extensions, Mode, Phase, Variant
+
+DT_S = 1e-3           # s, one DAQ sample
+DEFAULT_RTOL = 1e-7   # relative tolerance of the adaptive integrator
+
+
+def parse_mode(mode) -> Mode:
+    try:
+        return Mode(mode)
+    except ValueError:
+        raise ValueError(f"mode = {mode!r} is unknown; allowed: {', '.join(m.value for m in Mode)}") from None
+
+
+def parse_variant(variant) -> Variant:
+    try:
+        return Variant(variant)
+    except ValueError:
+        raise ValueError(f"variant = {variant!r} is unknown; allowed: "
+                         f"{', '.join(v.value for v in Variant)}") from None
+
+
+def length_range_m(config: Config) -> tuple[float, float]:
+    """Allowed MTC (start) lengths (m): l_SEE,0 + 0.4 l_CE,opt ... l_SEE,0 + 1.9 l_CE,opt.
+
+    Outside this range the passive equilibrium puts the CE beyond the validity limits of
+    Sect. 2.2.3 (0.01 and 1.99 l_CE,opt) or leaves the SEE slack at rest.
+    """
+    m = config.muscle
+    return m.l_SEE0_m + 0.4 * m.l_CE_opt_m, m.l_SEE0_m + 1.9 * m.l_CE_opt_m
+
+
+def check_stim(stim) -> float:
+    """STIM must be a finite number in [0, 1] (Eq. 1)."""
+    try:
+        s = float(stim)
+    except (TypeError, ValueError):
+        raise ValueError(f"stim = {stim!r} is not a number; allowed: 0 <= stim <= 1") from None
+    if not math.isfinite(s) or s < 0.0 or s > 1.0:
+        raise ValueError(f"stim = {stim!r} is out of range; allowed: 0 <= stim <= 1")
+    return s
+
+
+def check_setup(config: Config, mode, load_kg, length_m, variant) -> tuple[Mode, float | None, float, Variant]:
+    """Validate a rig set-up; returns (mode, load_kg or None for isometric, length_m, variant)."""
+    mode = parse_mode(mode)
+    variant = parse_variant(variant)
+    if mode is Mode.ISOMETRIC:
+        load = None
+    else:
+        if load_kg is None:
+            raise ValueError(f"load_kg is required in {mode.value} mode; allowed: 0 < load_kg <= 100 (kg)")
+        try:
+            load = float(load_kg)
+        except (TypeError, ValueError):
+            raise ValueError(f"load_kg = {load_kg!r} is not a number; allowed: 0 < load_kg <= 100 (kg)") from None
+        if not math.isfinite(load) or load <= 0.0 or load > 100.0:
+            raise ValueError(f"load_kg = {load_kg!r} is out of range; allowed: 0 < load_kg <= 100 (kg)")
+    if length_m is None:
+        rel = {Mode.ISOMETRIC: 1.0, Mode.CONCENTRIC: config.protocol.concentric_start_rel,
+               Mode.QUICK_RELEASE: config.protocol.quick_release_start_rel}[mode]
+        length = rel * config.rig.l_m0_m
+    else:
+        try:
+            length = float(length_m)
+        except (TypeError, ValueError):
+            length = float("nan")
+    lo, hi = length_range_m(config)
+    if not math.isfinite(length) or not lo <= length <= hi:
+        raise ValueError(f"length_m = {length_m!r} is out of the model's range; allowed: "
+                         f"{lo:.6g} <= length_m <= {hi:.6g} (m) (l_SEE,0 + 0.4..1.9 l_CE,opt)")
+    return mode, load, length, variant
+
+
+@dataclass(frozen=True)
+class Sample:
+    """The rig at one sample instant t_s = k * 1 ms (true model quantities, SI units)."""
+    k: int
+    t_s: float
+    q: float               # activation, 1
+    l_ce_m: float          # CE length, m
+    l_m_m: float           # MTC length, m
+    v_m_m_per_s: float     # dl_m/dt, m/s (< 0 while shortening)
+    f_mtc_N: float         # MTC force, N (tension > 0)
+    height_m: float        # load displacement, m (> 0 when the load rose)
+    phase: Phase
+    lifted_off: bool       # the load has left its support at least once in this trial
+
+
+def initial_state(config: Config, P: np.ndarray, flags: np.ndarray, x0: float,
+                  extensions: Extensions) -> np.ndarray:
+    """Passive equilibrium at path length x0 (STIM = 0 before onset): Eq. 3 with dl_CE/dt = 0.
+
+    F_SEE(l_m - l_CE) = F_PEE(l_CE) + q F_max F_isom(l_CE), q the resting activation (q0 for
+    Eq. 1; Hatze's q(gamma = 0) = q0 for the Hatze form).
+    """
+    m = config.muscle
+    hatze = extensions.activation is Activation.HATZE
+    a_rest = 0.0 if hatze else m.q0
+
+    def residual(l_ce: float) -> float:
+        q = config.hatze.q0 if hatze else m.q0
+        l_m = mtc_length(l_ce, x0, P)
+        F_see = el.F_SEE_eq4(l_m - l_ce, m.l_SEE0_m, m.l_SEE_nll_m, m.nu_SEE, m.K_SEE_nl, m.K_SEE_l_N_per_m,
+                             m.dF_SEE0_N)
+        F_pee = el.F_PEE_eq14(l_ce, m.l_PEE0_m, m.nu_PEE, m.K_PEE)
+        F_iso = max(el.F_isom_eq5(l_ce, m.l_CE_opt_m, m.dW_asc, m.nu_CE_asc, m.dW_des, m.nu_CE_des), m.F_EPS)
+        return F_see - F_pee - q * m.F_max_N * F_iso
+
+    lo = 0.01 * m.l_CE_opt_m
+    hi = min(1.99 * m.l_CE_opt_m, x0 - m.l_SEE0_m)
+    if residual(lo) <= 0.0 or residual(hi) >= 0.0:
+        raise ValueError(f"no passive equilibrium of the CE at path length {x0:.6g} m; allowed lengths: "
+                         "see length_range_m()")
+    l_ce0 = brentq(residual, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=200)
+    return np.array([a_rest, l_ce0, x0, 0.0])
+
+
+class Rig:
+    """MTC + load on the rig, advanced one 1 ms sample at a time.
+
+    Parameters: config (parameter set), mode, load_kg (required unless isometric), length_m
+    (fixed length in isometric mode, start length otherwise; default by mode: l_m,0,
+    0.97 l_m,0, l_m,0), variant, extensions, rtol (integrator tolerance).
+    A concentric trial starts with the load resting on its support, a quick-release trial
+    with the load held, an isometric trial clamped.
+    """
+
+    dt_s = DT_S
+
+    def __init__(self, config: Config, mode, *, load_kg: float | None = None, length_m: float | None = None,
+                 variant=Variant.NONE, extensions: Extensions = Extensions(), rtol: float = DEFAULT_RTOL):
+        self.config = config
+        self.mode, self.load_kg, self.length_m, self.variant = check_setup(config, mode, load_kg, length_m, variant)
+        if not isinstance(extensions, Extensions):
+            raise ValueError(f"extensions = {extensions!r}; allowed: an Extensions instance")
+        self.extensions = extensions
+        if not (1e-12 <= rtol <= 1e-2):
+            raise ValueError(f"rtol = {rtol!r} is out of range; allowed: 1e-12 <= rtol <= 1e-2")
+        self.rtol = float(rtol)
+        self.P, self.flags = pack(config, self.mode, self.load_kg, self.variant, extensions, self.length_m)
+        self._y0 = initial_state(config, self.P, self.flags, self.length_m, extensions)
+        self.stats = np.zeros(6)
+        self.reset()
+
+    # --- device verbs -----------------------------------------------------------------------
+    def reset(self) -> Sample:
+        """Back to the configured start state (t = 0, k = 0), as the experimenter re-adjusts the clamp."""
+        self.y = self._y0.copy()
+        self.k = 0
+        self._h = 1e-4
+        self.lifted_off = False
+        self.lift_off_time_s: float | None = None
+        self.release_time_s: float | None = None
+        self.stats[:] = 0.0
+        if self.mode is Mode.ISOMETRIC:
+            self._phase = P_CLAMPED
+        elif self.mode is Mode.QUICK_RELEASE:
+            self._phase = P_HELD
+        else:
+            self._phase = P_FREE if lift_off_margin(self.y, self.P, self.flags) > 0.0 else P_RESTING
+        self._sample = self._make_sample()
+        return self._sample
+
+    def step(self, stim: float) -> Sample:
+        """Advance one 1 ms sample with STIM (0..1) applied over it; returns the new sample."""
+        s = check_stim(stim)
+        t0 = self.k * DT_S
+        self._phase, self._h = advance(self.y, t0, t0 + DT_S, s, self._phase, self.P, self.flags,
+                                       self._h, self.rtol, self.stats)
+        if not math.isnan(self.stats[4]):
+            if not self.lifted_off:
+                self.lift_off_time_s = float(self.stats[4])
+            self.lifted_off = True
+        self.k += 1
+        self._sample = self._make_sample()
+        return self._sample
+
+    def hold(self) -> None:
+        """Electromagnet on: lock the load where it is (no-op when already clamped or held)."""
+        if self._phase in (P_RESTING, P_FREE):
+            self._phase = P_HELD
+            self.y[3] = 0.0
+            self._sample = self._make_sample()
+
+    def release(self) -> None:
+        """Electromagnet off. ValueError if the mode is isometric or nothing is held."""
+        if self.mode is Mode.ISOMETRIC:
+            raise ValueError("release refused: in isometric mode the MTC is clamped to the force transducer")
+        if self._phase != P_HELD:
+            raise ValueError(f"release refused: nothing is held (the load is {self.phase.value})")
+        self.release_time_s = self.k * DT_S
+        above_support = self.y[2] < self.P[X_SUPPORT]
+        if above_support or lift_off_margin(self.y, self.P, self.flags) > 0.0:
+            self._phase = P_FREE
+            if not above_support:
+                self.lifted_off = True
+                if self.lift_off_time_s is None:
+                    self.lift_off_time_s = self.release_time_s
+        else:
+            self._phase = P_RESTING
+        self._sample = self._make_sample()
+
+    # --- read-out ---------------------------------------------------------------------------
+    @property
+    def phase(self) -> Phase:
+        return PHASE_FROM_CODE[self._phase]
+
+    @property
+    def held(self) -> bool:
+        return self._phase in (P_HELD, P_CLAMPED)
+
+    @property
+    def t_s(self) -> float:
+        return self.k * DT_S
+
+    @property
+    def sample(self) -> Sample:
+        return self._sample
+
+    def _make_sample(self) -> Sample:
+        y = self.y
+        xdot = y[3] if self._phase == P_FREE else 0.0
+        q, l_m, ldot_m, v_ce, F_m, F_ce = kinetics(y[0], y[1], y[2], xdot, self.P, self.flags)
+        return Sample(k=self.k, t_s=self.k * DT_S, q=float(q), l_ce_m=float(y[1]), l_m_m=float(l_m),
+                      v_m_m_per_s=float(ldot_m), f_mtc_N=float(F_m), height_m=float(self.P[X_SUPPORT] - y[2]),
+                      phase=PHASE_FROM_CODE[self._phase], lifted_off=self.lifted_off)
+
+
+__all__ = ["Rig", "Sample", "DT_S", "check_stim", "check_setup", "length_range_m", "initial_state",
+           "parse_mode", "parse_variant"]

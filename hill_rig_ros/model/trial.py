@@ -1,0 +1,248 @@
+"""Whole trials: the timed plan of a trial and the batch simulator.
+
+Row k of a trial holds the state at t_k = k * 1 ms and the stimulation applied from t_k
+to t_{k+1}, as the recording format does. Stimulation onset / offset and the release are
+executed on sample ticks (times are rounded to the nearest 1 ms).
+
+``simulate_trial`` runs the compiled loop ``_run`` over ``integrate.advance`` (the model
+lab calls it many times); ``simulate_trial_scipy`` runs the same right-hand side through
+``scipy.integrate.solve_ivp`` (Radau, LSODA, ...) as a reference for tests and benchmarks.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from ._jit import jit
+from .integrate import advance
+from .mechanics import (
+    P_CLAMPED, P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin, rhs,
+)
+from .parameters import Config, Extensions, Mode, ProtocolDefaults, Variant
+from .rig import DT_S, DEFAULT_RTOL, Rig, check_stim
+
+__all__ = ["TrialPlan", "TrialResult", "simulate_trial", "simulate_trial_scipy"]
+
+
+def _tick(t_s: float | None) -> int | None:
+    return None if t_s is None else int(round(t_s / DT_S))
+
+
+@dataclass(frozen=True)
+class TrialPlan:
+    """Timing of one trial (s, from the trial start t = 0)."""
+    stim_on_s: float
+    stim_duration_s: float
+    release_s: float | None
+    duration_s: float
+    stim_level: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("stim_on_s", "stim_duration_s", "duration_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"{name} = {v!r} is out of range; allowed: finite {name} >= 0 (s)")
+        if self.duration_s < DT_S:
+            raise ValueError(f"duration_s = {self.duration_s!r} is out of range; allowed: duration_s >= 0.001 (s)")
+        if self.duration_s > 600.0:
+            raise ValueError(f"duration_s = {self.duration_s!r} is out of range; allowed: duration_s <= 600 (s)")
+        if self.release_s is not None:
+            v = self.release_s
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not (
+                    0 <= v < self.duration_s):
+                raise ValueError(f"release_s = {v!r} is out of range; allowed: 0 <= release_s < duration_s "
+                                 f"= {self.duration_s:g} (s)")
+        check_stim(self.stim_level)
+
+    @classmethod
+    def default(cls, mode, protocol: ProtocolDefaults | None = None) -> "TrialPlan":
+        """The paper's protocol timing for a mode (Sect. 2.1.2; defaults in config/table2.yaml)."""
+        d = (protocol or ProtocolDefaults()).plan_defaults(Mode(mode))
+        return cls(d.stim_on_s, d.stim_duration_s, d.release_s, d.duration_s)
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.duration_s / DT_S))
+
+    def stim_array(self) -> np.ndarray:
+        """STIM applied over each sample interval [t_k, t_k+1), k = 0..n-1."""
+        n = self.n_samples
+        s = np.zeros(n)
+        on = _tick(self.stim_on_s)
+        off = _tick(self.stim_on_s + self.stim_duration_s)
+        s[max(on, 0):max(min(off, n), 0)] = self.stim_level
+        return s
+
+    @property
+    def release_tick(self) -> int | None:
+        return _tick(self.release_s)
+
+
+@dataclass
+class TrialResult:
+    """One simulated trial, arrays per 1 ms sample (SI units; see module docstring)."""
+    time_s: np.ndarray
+    stim: np.ndarray
+    q: np.ndarray
+    l_ce_m: np.ndarray
+    l_m_m: np.ndarray
+    v_m_m_per_s: np.ndarray
+    f_mtc_N: np.ndarray
+    height_m: np.ndarray
+    phase: np.ndarray          # object array of Phase
+    mode: Mode
+    load_kg: float | None
+    length_m: float
+    plan: TrialPlan
+    variant: Variant
+    extensions: Extensions
+    lift_off_time_s: float | None
+    release_time_s: float | None
+    stats: dict = field(default_factory=dict)
+
+
+@jit
+def _run(y, phase, P, flags, stim, release_k, rtol, out, phase_out, stats):
+    """Compiled trial loop: out[k] = (q, l_CE, l_m, v_m, F_m, height) at t_k; returns lift-off time."""
+    n = stim.shape[0]
+    h = 1e-4
+    lift_off = np.nan
+    for k in range(n):
+        if k == release_k and phase == P_HELD:
+            if y[2] < P[X_SUPPORT] or lift_off_margin(y, P, flags) > 0.0:
+                phase = P_FREE
+                if not y[2] < P[X_SUPPORT] and math.isnan(lift_off):
+                    lift_off = k * 1e-3
+            else:
+                phase = P_RESTING
+        xdot = y[3] if phase == P_FREE else 0.0
+        q, l_m, ldot_m, v_ce, F_m, F_ce = kinetics(y[0], y[1], y[2], xdot, P, flags)
+        out[k, 0] = q
+        out[k, 1] = y[1]
+        out[k, 2] = l_m
+        out[k, 3] = ldot_m
+        out[k, 4] = F_m
+        out[k, 5] = P[X_SUPPORT] - y[2]
+        phase_out[k] = phase
+        if k == n - 1:
+            break
+        phase, h = advance(y, k * 1e-3, (k + 1) * 1e-3, stim[k], phase, P, flags, h, rtol, stats)
+        if not math.isnan(stats[4]) and math.isnan(lift_off):
+            lift_off = stats[4]
+    return lift_off
+
+
+def _result(rig: Rig, plan: TrialPlan, stim: np.ndarray, out: np.ndarray, phases: np.ndarray,
+            lift_off: float | None, stats: dict) -> TrialResult:
+    n = plan.n_samples
+    return TrialResult(
+        time_s=np.arange(n) * DT_S, stim=stim, q=out[:, 0].copy(), l_ce_m=out[:, 1].copy(),
+        l_m_m=out[:, 2].copy(), v_m_m_per_s=out[:, 3].copy(), f_mtc_N=out[:, 4].copy(),
+        height_m=out[:, 5].copy(), phase=np.array([PHASE_FROM_CODE[int(c)] for c in phases], dtype=object),
+        mode=rig.mode, load_kg=rig.load_kg, length_m=rig.length_m, plan=plan, variant=rig.variant,
+        extensions=rig.extensions, lift_off_time_s=lift_off,
+        release_time_s=(plan.release_tick * DT_S if plan.release_tick is not None
+                        and rig.mode is Mode.QUICK_RELEASE else None),
+        stats=stats)
+
+
+def simulate_trial(config: Config, mode, plan: TrialPlan | None = None, *, load_kg: float | None = None,
+                   length_m: float | None = None, variant=Variant.NONE, extensions: Extensions = Extensions(),
+                   rtol: float = DEFAULT_RTOL) -> TrialResult:
+    """Simulate one trial on the rig; plan defaults to the paper's protocol for the mode.
+
+    The release of ``plan`` applies in quick-release mode only (concentric trials start
+    released, isometric ones are clamped).
+    """
+    rig = Rig(config, mode, load_kg=load_kg, length_m=length_m, variant=variant, extensions=extensions, rtol=rtol)
+    plan = plan if plan is not None else TrialPlan.default(rig.mode, config.protocol)
+    stim = plan.stim_array()
+    n = plan.n_samples
+    out = np.empty((n, 6))
+    phases = np.empty(n, dtype=np.int64)
+    stats = np.zeros(6)
+    rk = plan.release_tick if (rig.mode is Mode.QUICK_RELEASE and plan.release_tick is not None) else -1
+    lift = _run(rig.y, rig._phase, rig.P, rig.flags, stim, rk, rig.rtol, out, phases, stats)
+    info = {"rhs_evaluations": int(stats[0]), "steps": int(stats[1]), "rejected": int(stats[2]),
+            "rosenbrock_steps": int(stats[3])}
+    return _result(rig, plan, stim, out, phases, None if math.isnan(lift) else float(lift), info)
+
+
+def simulate_trial_scipy(config: Config, mode, plan: TrialPlan | None = None, *, load_kg: float | None = None,
+                         length_m: float | None = None, variant=Variant.NONE,
+                         extensions: Extensions = Extensions(), method: str = "Radau", rtol: float = 1e-8,
+                         atol: float | None = None) -> TrialResult:
+    """The same trial through ``scipy.integrate.solve_ivp`` on the same rhs (reference solver).
+
+    Integrates sample by sample with terminal events for lift-off and landing, like
+    ``advance``; atol defaults to rtol times the error scale of ``integrate.SCALE``.
+    """
+    from .integrate import SCALE
+    rig = Rig(config, mode, load_kg=load_kg, length_m=length_m, variant=variant, extensions=extensions)
+    plan = plan if plan is not None else TrialPlan.default(rig.mode, config.protocol)
+    stim = plan.stim_array()
+    n = plan.n_samples
+    P, flags = rig.P, rig.flags
+    y = rig.y.copy()
+    phase = rig._phase
+    atol_v = SCALE * rtol if atol is None else np.full(4, atol)
+    out = np.empty((n, 6))
+    phases = np.empty(n, dtype=np.int64)
+    rk = plan.release_tick if rig.mode is Mode.QUICK_RELEASE else None
+    lift_off = None
+    nfev = 0
+    dy = np.empty(4)
+
+    for k in range(n):
+        if rk is not None and k == rk and phase == P_HELD:
+            above = y[2] < P[X_SUPPORT]
+            if above or lift_off_margin(y, P, flags) > 0.0:
+                phase = P_FREE
+                if lift_off is None and not above:
+                    lift_off = k * DT_S
+            else:
+                phase = P_RESTING
+        xdot = y[3] if phase == P_FREE else 0.0
+        q, l_m, ldot_m, v_ce, F_m, F_ce = kinetics(y[0], y[1], y[2], xdot, P, flags)
+        out[k] = (q, y[1], l_m, ldot_m, F_m, P[X_SUPPORT] - y[2])
+        phases[k] = phase
+        if k == n - 1:
+            break
+        t, t1 = k * DT_S, (k + 1) * DT_S
+        while t < t1 - 1e-15:
+            ph = phase
+
+            def f(_t, yy, ph=ph, s=stim[k]):
+                rhs(yy, s, ph, P, flags, dy)
+                return dy.copy()
+
+            def ev_lift(_t, yy, ph=ph):
+                return lift_off_margin(yy, P, flags) if ph == P_RESTING else -1.0
+            ev_lift.terminal, ev_lift.direction = True, 1.0
+
+            def ev_land(_t, yy, ph=ph):
+                return yy[2] - P[X_SUPPORT] if ph == P_FREE else -1.0
+            ev_land.terminal, ev_land.direction = True, 1.0
+
+            events = [ev_lift, ev_land] if ph in (P_RESTING, P_FREE) else None
+            sol = solve_ivp(f, (t, t1), y, method=method, rtol=rtol, atol=atol_v, events=events)
+            nfev += sol.nfev
+            y = sol.y[:, -1].copy()
+            t = sol.t[-1]
+            if sol.status == 1:  # an event fired
+                if ph == P_RESTING and len(sol.t_events[0]):
+                    phase = P_FREE
+                    y[3] = 0.0
+                    if lift_off is None:
+                        lift_off = float(sol.t_events[0][0])
+                elif ph == P_FREE and len(sol.t_events[1]):
+                    phase = P_RESTING
+                    y[2], y[3] = P[X_SUPPORT], 0.0
+                    if lift_off_margin(y, P, flags) > 0.0:
+                        phase = P_FREE
+            elif sol.status < 0:
+                raise RuntimeError(f"solve_ivp({method}) failed at t = {t:.6f} s: {sol.message}")
+    return _result(rig, plan, stim, out, phases, lift_off, {"rhs_evaluations": nfev})
