@@ -123,7 +123,7 @@ class Encoder:
         if not np.all(np.isfinite(h)):
             bad = int(np.flatnonzero(~np.isfinite(h.ravel()))[0])
             raise ValueError(
-                f"height_m must be finite, got {h.ravel()[bad]!r} at index {bad}")
+                f"height_m must be finite, got {float(h.ravel()[bad])!r} at index {bad}")
         return np.floor(h / self.resolution_m + 0.5).astype(np.int64)
 
     def counts_in_mode(self, height_m, mode: Any):

@@ -177,7 +177,8 @@ class StrainGauge:
             raise ValueError(f"true_force_N must be 1-dimensional, got shape {f.shape}")
         if not np.all(np.isfinite(f)):
             bad = int(np.flatnonzero(~np.isfinite(f))[0])
-            raise ValueError(f"true_force_N must be finite, got {f[bad]!r} at index {bad}")
+            raise ValueError(
+                f"true_force_N must be finite, got {float(f[bad])!r} at index {bad}")
         if self.noise_sd_N > 0.0:
             f = f + self.noise_sd_N * self._take(f.size)
         f = np.clip(f, -self.range_N, self.range_N)
