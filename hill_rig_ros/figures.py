@@ -1,0 +1,95 @@
+"""Figures of a recorded dataset like the paper's Figs. 5-7 (matplotlib, Agg backend).
+
+Velocities are estimated from the encoder counts with the project's smoothing
+(``hill_rig_ros.analysis.smoothing``), as the paper did; the true states are not used.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _velocity(trial) -> tuple[np.ndarray, np.ndarray]:
+    """Time (s) and MTC shortening velocity (m/s, > 0 shortening) from the encoder."""
+    t = trial.time_s
+    pos = trial.position_m
+    try:
+        from .analysis.smoothing import smooth_record
+        sm = smooth_record(t, pos)
+        return t, np.asarray(sm.velocity_m_per_s)
+    except Exception:  # smoothing unavailable: central differences of the quantised position
+        return t, np.gradient(pos, t)
+
+
+def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]:
+    """Draw velocity-time (Fig. 6), force-velocity (Fig. 5) and isometric force-time (Fig. 7)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .io.recording import read_dataset
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    trials = read_dataset(dataset_dir)
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    seen = set()
+    for tr in trials:
+        if tr.mode != "concentric" or tr.load_kg in seen:
+            continue
+        seen.add(tr.load_kg)
+        t, v = _velocity(tr)
+        moving = np.nonzero(tr.encoder_counts > 0)[0]
+        if not len(moving):
+            continue
+        t0 = t[moving[0]]
+        sel = (t >= t0 - 0.01) & (t <= t0 + 0.16)
+        ax.plot((t[sel] - t0) * 1e3, v[sel], label=f"{tr.load_kg * 1e3:.0f} g")
+    ax.set_xlabel("time since lift-off (ms)")
+    ax.set_ylabel("MTC shortening velocity (m/s)")
+    ax.set_title("Concentric contractions (cf. Fig. 6)")
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(alpha=0.3)
+    paths.append(out / "fig6_concentric_velocity.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    seen = set()
+    for tr in trials:
+        if tr.mode != "quick_release" or tr.load_kg in seen:
+            continue
+        seen.add(tr.load_kg)
+        t, v = _velocity(tr)
+        a = np.gradient(v, t)
+        force = tr.load_kg * (9.81 + a)
+        after = (t >= tr.release_time_s + 0.005) & (t <= tr.release_time_s + 0.1)
+        ax.plot(v[after], force[after], label=f"{tr.load_kg * 1e3:.0f} g")
+    ax.set_xlabel("MTC shortening velocity (m/s)")
+    ax.set_ylabel("MTC force m (g + a) (N)")
+    ax.set_title("Quick release (cf. Fig. 5)")
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(alpha=0.3)
+    paths.append(out / "fig5_quick_release_force_velocity.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for tr in trials:
+        if tr.mode != "isometric" or tr.force_N is None:
+            continue
+        ax.plot(tr.time_s, tr.force_N, lw=0.8, label=f"{tr.mtc_length_m * 1e3:.1f} mm")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("transducer force (N)")
+    ax.set_title("Isometric contractions (cf. Fig. 7)")
+    ax.legend(fontsize=6, ncol=3)
+    ax.grid(alpha=0.3)
+    paths.append(out / "fig7_isometric_force.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths
