@@ -17,7 +17,7 @@ from hill_rig_ros.instruments import (Encoder, InstrumentSet, StrainGauge, has_r
 
 PARAMS = SimpleNamespace(encoder_counts_per_rev=20000, reel_circumference_m=0.1,
                          transducer_range_N=100.0, transducer_resolution_N=200 / 65536,
-                         transducer_noise_sd_N=0.02, transducer_compliance_m_per_N=0.5e-6,
+                         transducer_noise_sd_N=0.01, transducer_compliance_m_per_N=0.5e-6,
                          sample_rate_hz=1000.0)
 
 
@@ -177,28 +177,30 @@ def test_gauge_noise_is_gaussian_white_with_the_set_sd():
 
 
 def test_gauge_default_noise_dithers_below_one_step():
-    # with noise SD (0.02 N) > ADC step (3 mN) the mean of many readings resolves a
+    # with noise SD (0.01 N) > ADC step (3 mN) the mean of many readings resolves a
     # force between two codes (dithering), whereas noise-free readings cannot
     res = 200 / 65536
     f_true = 10.0 + 0.3 * res
     noisy = StrainGauge.from_parameters(PARAMS, seed=4).read_array(np.full(50_000, f_true))[0]
-    assert abs(noisy.mean() - f_true) < 5 * 0.02 / math.sqrt(50_000)
+    assert abs(noisy.mean() - f_true) < 5 * 0.01 / math.sqrt(50_000)
     clean = StrainGauge(100.0, res, 0.0).read_array(np.full(10, f_true))[0]
     assert np.all(clean == round(f_true / res) * res)
 
 
-def test_gauge_scalar_and_vectorised_paths_give_identical_numbers():
+# 1e-12 N: an ADC so fine that quantisation cannot hide a difference in the noise
+@pytest.mark.parametrize("res", [200 / 65536, 1e-12])
+def test_gauge_scalar_and_vectorised_paths_give_identical_numbers(res):
     f = np.concatenate([np.linspace(-120, 120, 5000), np.full(1000, 99.99),
                         27.0 * (1 - np.exp(-np.arange(3000) / 50.0))])
-    ref_force, ref_raw = StrainGauge(100.0, 200 / 65536, 0.02, rng=7).read_array(f)
+    ref_force, ref_raw = StrainGauge(100.0, res, 0.02, rng=7).read_array(f)
     for block in (1, 7, 4096):
-        g = StrainGauge(100.0, 200 / 65536, 0.02, rng=7, block_size=block)
+        g = StrainGauge(100.0, res, 0.02, rng=7, block_size=block)
         out = [g.read(x) for x in f]
         assert [o[0] for o in out] == ref_force.tolist()
         assert [o[1] for o in out] == ref_raw.tolist()
         assert all(type(o[1]) is int and type(o[0]) is float for o in out[:10])
     # interleaved: scalar, then a block through the array path, then scalar again
-    g = StrainGauge(100.0, 200 / 65536, 0.02, rng=7, block_size=100)
+    g = StrainGauge(100.0, res, 0.02, rng=7, block_size=100)
     part1 = [g.read(x) for x in f[:250]]
     part2 = g.read_array(f[250:6100])
     part3 = [g.read(x) for x in f[6100:]]
@@ -261,7 +263,7 @@ def test_instrument_readings_isometric_has_force_and_no_counts():
     ref_force, ref_raw = StrainGauge.from_parameters(PARAMS, seed=9).read_array(res.f_mtc_N)
     assert np.array_equal(out["force_N"], ref_force)
     assert np.array_equal(out["force_raw"], ref_raw)
-    assert np.max(np.abs(out["force_N"] - res.f_mtc_N)) < 6 * 0.02
+    assert np.max(np.abs(out["force_N"] - res.f_mtc_N)) < 6 * 0.01
 
 
 @pytest.mark.parametrize("mode", ["concentric", "quick_release"])

@@ -35,13 +35,14 @@ __all__ = ["StrainGauge", "DEFAULT_RANGE_N", "DEFAULT_RESOLUTION_N", "DEFAULT_NO
 
 #: Sect. 2.1.1: ±100 N transducer.
 DEFAULT_RANGE_N = 100.0
-#: Recommended ADC step: a 16-bit converter spanning ±100 N (200 N / 2**16 = 3.05 mN).
-#: Assumption, not from the paper.
+# The two defaults below equal config/table2.yaml; they are assumptions (the paper
+# gives neither figure).
+#: ADC step: a 16-bit converter spanning ±100 N (200 N / 2**16 = 3.05 mN).
 DEFAULT_RESOLUTION_N = 200.0 / 65536.0
-#: Recommended amplifier noise SD at 1 kHz: 0.02 N = 0.02 % of full scale, the order of a
-#: good DC bridge amplifier; the paper gives no figure. Being > resolution it dithers
-#: the ADC, so averaging resolves below one step.
-DEFAULT_NOISE_SD_N = 0.02
+#: Amplifier noise SD at 1 kHz: 0.01 N = 0.01 % of full scale, the order of a good DC
+#: bridge amplifier. Being > the ADC step it dithers the ADC, so averaging resolves
+#: forces below one step.
+DEFAULT_NOISE_SD_N = 0.01
 #: Sect. 2.1.1: 0.5 µm/N.
 DEFAULT_COMPLIANCE_M_PER_N = 0.5e-6
 
