@@ -1,0 +1,845 @@
+"""Recording format ``hill-rig-trial/1``: one trial = NAME.csv + NAME.json.
+
+The full specification is docs/recording-format.md; this module is its reference
+implementation. In short:
+
+- ``NAME.csv``: header row, one row per sample k at time_s = k / sample_rate_hz;
+  columns time_s, stim, encoder_counts, force_N (empty cells where there is no
+  transducer reading), optional force_raw, optional true states (q, l_ce_m, l_m_m,
+  v_m_m_per_s, f_mtc_N). Floats are written with Python's shortest round-trip repr,
+  so a write/read cycle is bit-exact; integers as integers.
+- ``NAME.json``: the trial's metadata, written last. Both files are written atomically
+  (temporary file in the same directory, fsync, os.replace, directory fsync), the CSV
+  before the JSON, so a crash at any instant leaves every finished trial intact and a
+  half-written trial without its JSON, which readers skip.
+
+Readers hide the truth by default: ``read_trial``/``read_dataset`` drop the
+``"simulation"`` block and the true-state columns unless asked for them
+(``include_simulation=True``, ``include_states=True``), so a model lab that reads a
+simulated dataset sees what a real rig would have recorded.
+
+Pure Python/numpy; no ROS import.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import enum
+import hashlib
+import json
+import math
+import os
+import re
+import secrets
+import warnings
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..instruments.encoder import MODES
+
+__all__ = ["FORMAT", "COLUMN_UNITS", "REQUIRED_COLUMNS", "STATE_COLUMNS", "HIDDEN_KEYS",
+           "Trial", "write_trial", "read_trial", "read_dataset",
+           "columns_from_result", "meta_from_result"]
+
+#: Value of the JSON "format" key this module writes and reads.
+FORMAT = "hill-rig-trial/1"
+
+#: Every column the format knows, in file order, with its unit.
+COLUMN_UNITS: dict[str, str] = {
+    "time_s": "s",
+    "stim": "1",
+    "encoder_counts": "count",
+    "force_N": "N",
+    "force_raw": "ADC code",
+    "q": "1",
+    "l_ce_m": "m",
+    "l_m_m": "m",
+    "v_m_m_per_s": "m/s",
+    "f_mtc_N": "N",
+}
+REQUIRED_COLUMNS = ("time_s", "stim", "encoder_counts", "force_N")
+#: True model states: for debugging and tests; hidden by the readers unless asked.
+STATE_COLUMNS = ("q", "l_ce_m", "l_m_m", "v_m_m_per_s", "f_mtc_N")
+INTEGER_COLUMNS = frozenset({"encoder_counts", "force_raw"})
+#: Columns whose cells may be empty (no reading).
+NULLABLE_COLUMNS = frozenset({"force_N", "force_raw"})
+#: Metadata blocks the readers drop unless asked (they tell how a trial was simulated).
+HIDDEN_KEYS = ("simulation",)
+
+# |time_s[k] - k / sample_rate_hz| allowed, as a fraction of one sample period.
+_TIME_GRID_TOL = 1e-3
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
+
+# JSON key order of a written file (known keys first, then extras, then these last).
+_HEAD_KEYS = ("format", "mode", "load_kg", "mtc_length_m", "release_time_s",
+              "sample_rate_hz", "n_samples", "duration_s", "stim_on_s", "stim_duration_s",
+              "stim_level", "trial_index", "condition", "created_utc", "columns",
+              "encoder", "force_transducer")
+_TAIL_KEYS = ("simulation", "csv_sha256")
+
+
+# ---------------------------------------------------------------------------------
+# metadata validation (shared by writer and reader)
+
+def _plain(value: Any, where: str, key: str) -> Any:
+    """JSON-ready copy: numpy scalars -> Python, Enum -> value, Path -> str,
+    tuple -> list; non-finite floats are refused (JSON has no NaN)."""
+    if isinstance(value, enum.Enum):
+        value = value.value
+    if isinstance(value, (np.bool_,)):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        if not math.isfinite(v):
+            raise ValueError(f"{where}: key {key!r} must be finite, got {value!r}")
+        return v
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise ValueError(f"{where}: key {key!r} has a non-string key {k!r}")
+            out[k] = _plain(v, where, f"{key}.{k}" if key else k)
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, where, f"{key}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, np.ndarray):
+        return [_plain(v, where, f"{key}[{i}]") for i, v in enumerate(value.tolist())]
+    if value is None or isinstance(value, (bool, int, str)):
+        return value
+    raise ValueError(f"{where}: key {key!r} has a value that JSON cannot hold: {value!r}")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _get(meta: Mapping, key: str, where: str) -> Any:
+    node: Any = meta
+    for part in key.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            raise ValueError(f"{where}: missing required key {key!r}")
+        node = node[part]
+    return node
+
+
+def _number(meta: Mapping, key: str, where: str, *, low: float | None = None,
+            low_open: bool = False, high: float | None = None,
+            nullable: bool = False) -> float | None:
+    v = _get(meta, key, where)
+    if v is None and nullable:
+        return None
+    if low is None:
+        allowed = "a number"
+    elif low_open:
+        allowed = f"a number > {low:g}"
+    else:
+        allowed = f"a number >= {low:g}"
+    if high is not None:
+        allowed += f" and <= {high:g}"
+    if nullable:
+        allowed += " or null"
+    bad = not _is_number(v) or not math.isfinite(v)
+    if not bad and low is not None:
+        bad = v <= low if low_open else v < low
+    if not bad and high is not None:
+        bad = v > high
+    if bad:
+        raise ValueError(f"{where}: key {key!r} must be {allowed}, got {v!r}")
+    return float(v)
+
+
+def _check_meta(meta: Mapping, where: str) -> dict:
+    """Validate trial metadata; returns it as a plain JSON-ready dict."""
+    if not isinstance(meta, Mapping):
+        raise ValueError(f"{where}: metadata must be a JSON object, got {type(meta).__name__}")
+    m = _plain(meta, where, "")
+    fmt = _get(m, "format", where)
+    if fmt != FORMAT:
+        raise ValueError(f"{where}: unsupported format {fmt!r} (this reader reads {FORMAT!r})")
+    mode = _get(m, "mode", where)
+    if mode not in MODES:
+        raise ValueError(f"{where}: key 'mode' has unknown value {mode!r} "
+                         f"(allowed: {', '.join(MODES)})")
+    if mode == "isometric":
+        if _get(m, "load_kg", where) is not None:
+            raise ValueError(f"{where}: key 'load_kg' must be null in isometric mode, "
+                             f"got {m['load_kg']!r}")
+    else:
+        _number(m, "load_kg", where, low=0.0, low_open=True)
+    _number(m, "mtc_length_m", where, low=0.0, low_open=True)
+    if mode == "quick_release":
+        _number(m, "release_time_s", where, low=0.0)
+    elif _get(m, "release_time_s", where) is not None:
+        raise ValueError(f"{where}: key 'release_time_s' must be null in {mode} mode, "
+                         f"got {m['release_time_s']!r}")
+    _number(m, "sample_rate_hz", where, low=0.0, low_open=True)
+    cpr = _get(m, "encoder.counts_per_rev", where)
+    if not (isinstance(cpr, int) and not isinstance(cpr, bool) and cpr > 0):
+        raise ValueError(f"{where}: key 'encoder.counts_per_rev' must be an integer > 0, "
+                         f"got {cpr!r}")
+    _number(m, "encoder.reel_circumference_m", where, low=0.0, low_open=True)
+    _number(m, "force_transducer.range_N", where, low=0.0, low_open=True)
+    _number(m, "force_transducer.resolution_N", where, low=0.0, low_open=True)
+    _number(m, "force_transducer.noise_sd_N", where, low=0.0)
+    _number(m, "force_transducer.compliance_m_per_N", where, low=0.0)
+    for key in ("raw_code_min", "raw_code_max"):
+        v = m["force_transducer"].get(key)
+        if v is not None and not (isinstance(v, int) and not isinstance(v, bool)):
+            raise ValueError(f"{where}: key 'force_transducer.{key}' must be an integer, "
+                             f"got {v!r}")
+    # optional keys: checked when present
+    for key, low, high in (("duration_s", 0.0, None), ("stim_on_s", 0.0, None),
+                           ("stim_duration_s", 0.0, None), ("stim_level", 0.0, 1.0)):
+        if m.get(key) is not None:
+            _number(m, key, where, low=low, high=high, low_open=key == "duration_s")
+    for key in ("n_samples", "trial_index"):
+        if key in m:
+            v = m[key]
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+                raise ValueError(f"{where}: key {key!r} must be an integer >= 0, got {v!r}")
+    for key in ("condition", "created_utc", "csv_sha256"):
+        if key in m and not isinstance(m[key], str):
+            raise ValueError(f"{where}: key {key!r} must be a string, got {m[key]!r}")
+    if "columns" in m:
+        cols = m["columns"]
+        if not isinstance(cols, dict):
+            raise ValueError(f"{where}: key 'columns' must be an object name -> unit, "
+                             f"got {cols!r}")
+        for name, unit in cols.items():
+            if name not in COLUMN_UNITS:
+                raise ValueError(f"{where}: key 'columns' lists unknown column {name!r}")
+            if unit != COLUMN_UNITS[name]:
+                raise ValueError(f"{where}: key 'columns.{name}' must be "
+                                 f"{COLUMN_UNITS[name]!r}, got {unit!r}")
+    if "simulation" in m:
+        sim = m["simulation"]
+        if not isinstance(sim, dict):
+            raise ValueError(f"{where}: key 'simulation' must be an object, got {sim!r}")
+        if not isinstance(_get(m, "simulation.variant", where), str):
+            raise ValueError(f"{where}: key 'simulation.variant' must be a string, "
+                             f"got {sim['variant']!r}")
+        pf = _get(m, "simulation.parameter_file", where)
+        if pf is not None and not isinstance(pf, str):
+            raise ValueError(f"{where}: key 'simulation.parameter_file' must be a string "
+                             f"or null, got {pf!r}")
+        seed = _get(m, "simulation.seed", where)
+        if seed is not None and not (isinstance(seed, int) and not isinstance(seed, bool)):
+            raise ValueError(f"{where}: key 'simulation.seed' must be an integer or null, "
+                             f"got {seed!r}")
+    return m
+
+
+def _check_time(t: np.ndarray, rate_hz: float, where: str) -> None:
+    """time_s strictly increasing and on the grid k / sample_rate_hz."""
+    d = np.diff(t)
+    if d.size and not np.all(d > 0):
+        k = int(np.flatnonzero(~(d > 0))[0]) + 1
+        raise ValueError(f"{where}: column 'time_s' is not strictly increasing at sample "
+                         f"{k} ({float(t[k])!r} s after {float(t[k - 1])!r} s)")
+    grid = np.arange(t.size) / rate_hz
+    err = np.abs(t - grid)
+    tol = _TIME_GRID_TOL / rate_hz
+    if np.any(err > tol):
+        k = int(np.argmax(err > tol))
+        raise ValueError(f"{where}: column 'time_s' is not on the grid k / sample_rate_hz "
+                         f"(sample_rate_hz = {rate_hz!r}): sample {k} is at "
+                         f"{float(t[k])!r} s, expected {float(grid[k])!r} s")
+
+
+def _check_stim(s: np.ndarray, where: str) -> None:
+    bad = ~((s >= 0.0) & (s <= 1.0))
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise ValueError(f"{where}: column 'stim' must lie in [0, 1], got {float(s[k])!r} "
+                         f"at sample {k}")
+
+
+def _check_finite(name: str, a: np.ndarray, where: str, *, allow_nan: bool) -> None:
+    bad = np.isinf(a) if allow_nan else ~np.isfinite(a)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise ValueError(f"{where}: column {name!r} must be finite, got {float(a[k])!r} at "
+                         f"sample {k}")
+
+
+# ---------------------------------------------------------------------------------
+# writer
+
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # e.g. platforms without directory handles
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Write data to path so that path is either absent/old or complete: a temporary
+    '.NAME.<random>.tmp' in the same directory, fsync, os.replace, directory fsync."""
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # including KeyboardInterrupt: leave no temporary behind
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_dir(path.parent)
+
+
+def _column_array(name: str, value: Any, where: str) -> np.ndarray:
+    a = np.asarray(value)
+    if a.ndim != 1:
+        raise ValueError(f"{where}: column {name!r} must be 1-dimensional, got shape {a.shape}")
+    kind = a.dtype.kind
+    if name in INTEGER_COLUMNS:
+        if kind not in "iu":
+            raise ValueError(f"{where}: column {name!r} must hold integers, got dtype {a.dtype}")
+        return a.astype(np.int64)
+    if kind not in "iuf":
+        raise ValueError(f"{where}: column {name!r} must hold real numbers, got dtype {a.dtype}")
+    return a.astype(np.float64)
+
+
+def _format_column(name: str, a: np.ndarray | None, n: int) -> list[str]:
+    if a is None:
+        return [""] * n
+    if a.dtype.kind == "i":
+        return list(map(str, a.tolist()))
+    # repr(float) is the shortest string that reads back to the same double
+    out = list(map(repr, a.tolist()))
+    if name in NULLABLE_COLUMNS:
+        for k in np.flatnonzero(np.isnan(a)).tolist():
+            out[k] = ""
+    return out
+
+
+def write_trial(directory: str | os.PathLike, name: str, columns: Mapping[str, Any],
+                meta: Mapping[str, Any], *, overwrite: bool = False) -> Path:
+    """Write one trial as ``directory/name.csv`` + ``directory/name.json``.
+
+    Parameters
+    ----------
+    directory : path
+        Dataset directory (created if missing).
+    name : str
+        Trial name: letters, digits, '.', '_', '-', not starting with '.' (<= 200 chars).
+    columns : mapping name -> 1-d array
+        Must contain ``time_s``, ``stim``, ``encoder_counts`` (integer dtype) and
+        ``force_N`` (float array, NaN = no reading, or None = no transducer: all cells
+        empty); optional ``force_raw`` (integer dtype, requires force_N; its cells are
+        left empty where force_N is NaN) and the state columns ``q``, ``l_ce_m``,
+        ``l_m_m``, ``v_m_m_per_s``, ``f_mtc_N`` (finite floats). All of one length.
+    meta : mapping
+        JSON metadata (docs/recording-format.md). ``format`` may be omitted (it is
+        set); ``n_samples``, ``columns`` and ``csv_sha256`` are computed (a given
+        ``n_samples``/``columns`` must agree). Enum values, numpy scalars and Paths
+        are converted.
+    overwrite : bool
+        Replace an existing complete trial of that name (its JSON is deleted first,
+        so a crash mid-way never pairs the new CSV with the old JSON). A CSV without
+        a JSON (a crashed write) is replaced regardless.
+
+    Returns the path of the JSON file. Raises ValueError (nothing written) for bad
+    names, columns or metadata, FileExistsError for an existing trial without
+    ``overwrite``.
+    """
+    where = f"trial {name!r}"
+    if not isinstance(name, str) or not _NAME_RE.match(name):
+        raise ValueError(f"trial name must match {_NAME_RE.pattern} (letters, digits, '.', "
+                         f"'_', '-'; not starting with '.'), got {name!r}")
+    if not isinstance(columns, Mapping):
+        raise ValueError(f"{where}: columns must be a mapping name -> array")
+    for col in columns:
+        if col not in COLUMN_UNITS:
+            raise ValueError(f"{where}: unknown column {col!r} "
+                             f"(allowed: {', '.join(COLUMN_UNITS)})")
+    for col in REQUIRED_COLUMNS:
+        if col not in columns:
+            raise ValueError(f"{where}: missing required column {col!r}")
+    for col in columns:
+        if columns[col] is None and col not in NULLABLE_COLUMNS:
+            raise ValueError(f"{where}: column {col!r} must not be None")
+    if columns.get("force_raw") is not None and columns["force_N"] is None:
+        raise ValueError(f"{where}: column 'force_raw' given without 'force_N'")
+
+    cols: dict[str, np.ndarray | None] = {}
+    for col in COLUMN_UNITS:  # file order
+        if col in columns and (columns[col] is not None or col == "force_N"):
+            cols[col] = None if columns[col] is None else _column_array(col, columns[col], where)
+    n = cols["time_s"].size
+    if n == 0:
+        raise ValueError(f"{where}: column 'time_s' is empty (a trial needs >= 1 sample)")
+    for col, a in cols.items():
+        if a is not None and a.size != n:
+            raise ValueError(f"{where}: column {col!r} has {a.size} rows, expected {n} "
+                             f"(the length of 'time_s')")
+    for col, a in cols.items():
+        if a is not None and a.dtype.kind == "f":
+            _check_finite(col, a, where, allow_nan=col in NULLABLE_COLUMNS)
+
+    m = dict(meta) if isinstance(meta, Mapping) else meta
+    if isinstance(m, dict):
+        m.setdefault("format", FORMAT)
+        m.pop("csv_sha256", None)  # recomputed below
+    m = _check_meta(m, where)
+    _check_time(cols["time_s"], m["sample_rate_hz"], where)
+    _check_stim(cols["stim"], where)
+    if "n_samples" in m and m["n_samples"] != n:
+        raise ValueError(f"{where}: key 'n_samples' is {m['n_samples']!r} but the columns "
+                         f"have {n} rows")
+    unit_map = {col: COLUMN_UNITS[col] for col in cols}
+    if "columns" in m and m["columns"] != unit_map:
+        raise ValueError(f"{where}: key 'columns' {m['columns']!r} does not match the "
+                         f"columns written {unit_map!r}")
+    if m.get("duration_s") is not None and round(m["duration_s"] * m["sample_rate_hz"]) != n:
+        raise ValueError(f"{where}: key 'duration_s' = {m['duration_s']!r} s needs "
+                         f"{round(m['duration_s'] * m['sample_rate_hz'])} samples at "
+                         f"{m['sample_rate_hz']!r} Hz, the columns have {n}")
+
+    force = cols["force_N"]
+    text_cols = [_format_column(col, a, n) for col, a in cols.items()]
+    if "force_raw" in cols and force is not None and np.isnan(force).any():
+        raw_text = text_cols[list(cols).index("force_raw")]
+        for k in np.flatnonzero(np.isnan(force)).tolist():
+            raw_text[k] = ""
+    lines = [",".join(cols)]
+    lines.extend(map(",".join, zip(*text_cols)))
+    csv_bytes = ("\n".join(lines) + "\n").encode("ascii")
+
+    m["n_samples"] = n
+    m["columns"] = unit_map
+    m["csv_sha256"] = hashlib.sha256(csv_bytes).hexdigest()
+    ordered = {k: m[k] for k in _HEAD_KEYS if k in m}
+    ordered.update({k: v for k, v in m.items() if k not in _HEAD_KEYS and k not in _TAIL_KEYS})
+    ordered.update({k: m[k] for k in _TAIL_KEYS if k in m})
+    json_bytes = (json.dumps(ordered, indent=2, allow_nan=False) + "\n").encode("utf-8")
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    csv_path, json_path = d / f"{name}.csv", d / f"{name}.json"
+    if json_path.exists():
+        if not overwrite:
+            raise FileExistsError(f"{json_path} exists (pass overwrite=True to replace "
+                                  f"the trial)")
+        # JSON first: from here on the old trial is incomplete, never mismatched
+        json_path.unlink()
+        _fsync_dir(d)
+    _atomic_write(csv_path, csv_bytes)
+    _atomic_write(json_path, json_bytes)
+    return json_path
+
+
+# ---------------------------------------------------------------------------------
+# reader
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Trial:
+    """One recorded trial, as read from disk.
+
+    ``meta`` is the JSON object (without the hidden blocks unless asked for);
+    ``columns`` maps column name -> read-only numpy array: floats as float64,
+    ``encoder_counts`` as int64, ``force_N`` float64 with NaN for empty cells (None if
+    the whole column is empty), ``force_raw`` int64 (None if absent or all empty;
+    float64 with NaN if only some cells are empty). ``hidden`` names what the reader
+    left out (e.g. ('simulation', 'q', ...)).
+    """
+
+    name: str
+    path: Path
+    meta: dict
+    columns: dict
+    hidden: tuple = ()
+
+    # paths
+    @property
+    def csv_path(self) -> Path:
+        return self.path.with_name(self.name + ".csv")
+
+    @property
+    def json_path(self) -> Path:
+        return self.path.with_name(self.name + ".json")
+
+    # metadata
+    @property
+    def mode(self) -> str:
+        """'isometric', 'concentric' or 'quick_release'."""
+        return self.meta["mode"]
+
+    @property
+    def load_kg(self) -> float | None:
+        """Load mass, kg (None in isometric mode)."""
+        return self.meta["load_kg"]
+
+    @property
+    def mtc_length_m(self) -> float:
+        """MTC length, m: fixed length (isometric) or start length."""
+        return self.meta["mtc_length_m"]
+
+    @property
+    def release_time_s(self) -> float | None:
+        """Release instant, s from trial start (None unless quick_release)."""
+        return self.meta["release_time_s"]
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return self.meta["sample_rate_hz"]
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.columns["time_s"].size)
+
+    @property
+    def duration_s(self) -> float:
+        """Record length n_samples / sample_rate_hz, s."""
+        return self.n_samples / self.sample_rate_hz
+
+    @property
+    def simulation(self) -> dict | None:
+        """The "simulation" block, or None (real recording, or hidden by the reader)."""
+        return self.meta.get("simulation")
+
+    # columns
+    @property
+    def time_s(self) -> np.ndarray:
+        return self.columns["time_s"]
+
+    @property
+    def stim(self) -> np.ndarray:
+        return self.columns["stim"]
+
+    @property
+    def encoder_counts(self) -> np.ndarray:
+        return self.columns["encoder_counts"]
+
+    @property
+    def force_N(self) -> np.ndarray | None:
+        return self.columns["force_N"]
+
+    @property
+    def force_raw(self) -> np.ndarray | None:
+        return self.columns.get("force_raw")
+
+    @property
+    def resolution_m(self) -> float:
+        """Encoder step, m per count (reel_circumference_m / counts_per_rev)."""
+        enc = self.meta["encoder"]
+        return enc["reel_circumference_m"] / enc["counts_per_rev"]
+
+    @property
+    def position_m(self) -> np.ndarray:
+        """Load displacement from the encoder, m (+ up): counts * resolution_m."""
+        return self.encoder_counts.astype(np.float64) * self.resolution_m
+
+    @property
+    def states(self) -> dict:
+        """The true-state columns present (empty unless read with include_states)."""
+        return {k: self.columns[k] for k in STATE_COLUMNS if k in self.columns}
+
+    def __repr__(self) -> str:
+        load = "" if self.load_kg is None else f", load_kg={self.load_kg!r}"
+        return (f"Trial({self.name!r}, mode={self.mode!r}{load}, "
+                f"n_samples={self.n_samples}, path={str(self.path)!r})")
+
+
+def _stem(path_or_stem: str | os.PathLike) -> Path:
+    p = Path(path_or_stem)
+    for suffix in (".csv", ".json"):
+        if p.name.endswith(suffix):
+            return p.with_name(p.name[: -len(suffix)])
+    return p
+
+
+def _reject_constant(token: str):
+    raise ValueError(f"non-finite number {token} (JSON has no NaN/Infinity)")
+
+
+def _load_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_bytes().decode("utf-8"), parse_constant=_reject_constant)
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
+        raise ValueError(f"{path}: not valid JSON: {exc}") from None
+
+
+def _first_bad(cells, conv) -> tuple[int, str]:
+    for k, c in enumerate(cells):
+        try:
+            conv(c)
+        except ValueError:
+            return k, c
+    return -1, ""
+
+
+def _parse_column(name: str, cells: tuple, where: str):
+    """Text cells -> numpy array (or None for an all-empty nullable column)."""
+    n = len(cells)
+    nullable = name in NULLABLE_COLUMNS
+    if name in INTEGER_COLUMNS:
+        empty = np.array([c == "" for c in cells]) if nullable else None
+        if empty is not None and empty.all():
+            return None
+        if empty is not None and empty.any():
+            filled = [c for c in cells if c != ""]
+            vals = _parse_column(name, tuple(filled), where)  # int64
+            out = np.full(n, np.nan)
+            out[~empty] = vals
+            return out
+        try:
+            return np.array(cells, dtype=np.int64)
+        except (ValueError, OverflowError):
+            k, c = _first_bad(cells, int)
+            raise ValueError(f"{where}: column {name!r} must hold integers, got {c!r} at "
+                             f"line {k + 2} (sample {k})") from None
+    if nullable:
+        if all(c == "" for c in cells):
+            return None
+        text = ["nan" if c == "" else c for c in cells]
+        n_empty = cells.count("")
+    else:
+        text, n_empty = cells, 0
+    try:
+        a = np.array(text, dtype=np.float64)
+    except ValueError:
+        k, c = _first_bad(text, float)
+        what = "is empty" if c == "" else f"is not a number: {c!r}"
+        raise ValueError(f"{where}: column {name!r} {what} at line {k + 2} "
+                         f"(sample {k})") from None
+    nan = np.isnan(a)
+    if int(nan.sum()) != n_empty or np.isinf(a).any():
+        k = next(i for i, c in enumerate(cells) if c != "" and not math.isfinite(float(c)))
+        raise ValueError(f"{where}: column {name!r} must be finite, got {cells[k]!r} at line "
+                         f"{k + 2} (sample {k}); leave a cell empty for 'no reading'")
+    return a
+
+
+def read_trial(path_or_stem: str | os.PathLike, *, include_simulation: bool = False,
+               include_states: bool = False) -> Trial:
+    """Read one trial from ``NAME.csv`` + ``NAME.json``.
+
+    ``path_or_stem`` is either file of the pair or the common stem (``dir/NAME``).
+    By default the ``"simulation"`` block (``HIDDEN_KEYS``) and the true-state
+    columns are dropped so that analysis code sees only what the instruments
+    recorded; pass ``include_simulation=True`` / ``include_states=True`` to keep them.
+
+    FileNotFoundError if either file is missing (a CSV without its JSON is an
+    incomplete trial); ValueError naming the file and the key/column/line for
+    anything that violates docs/recording-format.md.
+    """
+    stem = _stem(path_or_stem)
+    name = stem.name
+    csv_path, json_path = stem.with_name(name + ".csv"), stem.with_name(name + ".json")
+    if not json_path.is_file():
+        raise FileNotFoundError(f"{json_path} not found (a trial without its JSON is "
+                                f"incomplete)")
+    if not csv_path.is_file():
+        raise FileNotFoundError(f"{csv_path} not found")
+    meta = _check_meta(_load_json(json_path), str(json_path))
+
+    where = str(csv_path)
+    raw = csv_path.read_bytes()
+    digest = meta.get("csv_sha256")
+    if digest is not None and hashlib.sha256(raw).hexdigest() != digest.lower():
+        raise ValueError(f"{json_path}: key 'csv_sha256' does not match {csv_path.name} "
+                         f"(the CSV was changed or belongs to another trial)")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{where}: not UTF-8 text: {exc}") from None
+    rows = list(csv.reader(text.splitlines()))
+    if not rows:
+        raise ValueError(f"{where}: empty file (no header row)")
+    header = [h.strip() for h in rows[0]]
+    for col in header:
+        if col not in COLUMN_UNITS:
+            raise ValueError(f"{where}: unknown column {col!r} in the header "
+                             f"(allowed: {', '.join(COLUMN_UNITS)})")
+    if len(set(header)) != len(header):
+        dup = next(c for c in header if header.count(c) > 1)
+        raise ValueError(f"{where}: column {dup!r} appears twice in the header")
+    for col in REQUIRED_COLUMNS:
+        if col not in header:
+            raise ValueError(f"{where}: missing required column {col!r}")
+    body = rows[1:]
+    ncol = len(header)
+    if any(n != ncol for n in set(map(len, body))):
+        k = next(i for i, r in enumerate(body) if len(r) != ncol)
+        raise ValueError(f"{where}: line {k + 2} has {len(body[k])} fields, expected {ncol}")
+    if not body:
+        raise ValueError(f"{where}: no data rows (a trial needs >= 1 sample)")
+    if "n_samples" in meta and meta["n_samples"] != len(body):
+        raise ValueError(f"{json_path}: key 'n_samples' is {meta['n_samples']!r} but "
+                         f"{csv_path.name} has {len(body)} data rows")
+    if "columns" in meta and list(meta["columns"]) != header:
+        raise ValueError(f"{json_path}: key 'columns' {list(meta['columns'])!r} does not "
+                         f"match the CSV header {header!r}")
+
+    cells_by_col = dict(zip(header, zip(*body)))
+    hidden: list[str] = []
+    columns: dict[str, Any] = {}
+    for col in COLUMN_UNITS:  # canonical order
+        if col not in cells_by_col:
+            continue
+        if col in STATE_COLUMNS and not include_states:
+            hidden.append(col)
+            continue
+        a = _parse_column(col, cells_by_col[col], where)
+        if a is not None:
+            a.setflags(write=False)
+        columns[col] = a
+    if "force_raw" in cells_by_col:
+        raw_empty = np.array([c == "" for c in cells_by_col["force_raw"]])
+        force_empty = (np.ones(len(body), dtype=bool) if columns["force_N"] is None
+                       else np.isnan(columns["force_N"]))
+        if not np.array_equal(raw_empty, force_empty):
+            k = int(np.argmax(raw_empty != force_empty))
+            raise ValueError(f"{where}: 'force_raw' and 'force_N' must be empty in the same "
+                             f"rows, they differ at line {k + 2} (sample {k})")
+        if columns["force_raw"] is None:
+            del columns["force_raw"]
+    for col in STATE_COLUMNS:
+        if col in columns:
+            _check_finite(col, columns[col], where, allow_nan=False)
+    _check_time(columns["time_s"], meta["sample_rate_hz"], where)
+    _check_stim(columns["stim"], where)
+    if meta.get("duration_s") is not None and \
+            round(meta["duration_s"] * meta["sample_rate_hz"]) != len(body):
+        raise ValueError(f"{json_path}: key 'duration_s' = {meta['duration_s']!r} s does not "
+                         f"match the {len(body)} samples of {csv_path.name}")
+
+    # meta describes the Trial object: the columns it holds, in order
+    meta["n_samples"] = len(body)
+    meta["columns"] = {col: COLUMN_UNITS[col] for col in columns}
+    if not include_simulation:
+        for key in HIDDEN_KEYS:
+            if key in meta:
+                del meta[key]
+                hidden.insert(0, key)
+    return Trial(name=name, path=stem, meta=meta, columns=columns, hidden=tuple(hidden))
+
+
+def read_dataset(directory: str | os.PathLike, *, include_simulation: bool = False,
+                 include_states: bool = False, strict: bool = True) -> list[Trial]:
+    """Read every complete trial (NAME.csv + NAME.json pair) of a dataset directory.
+
+    - sorted by trial name (code-point order; zero-pad indices in names);
+    - a CSV without its JSON is an incomplete trial: skipped with a warning;
+    - files that are not part of a pair (manifest.json, README, notes, '.*.tmp'
+      leftovers of an interrupted write, hidden files) are ignored;
+    - a pair whose JSON has no "format" or a format that is not hill-rig-trial/* is
+      not a trial: skipped with a warning;
+    - a trial of another version (e.g. "hill-rig-trial/2") or one that violates the
+      spec raises ValueError; with ``strict=False`` it is skipped with a warning.
+
+    Not recursive. ``include_simulation`` / ``include_states`` as in ``read_trial``.
+    """
+    d = Path(directory)
+    if not d.is_dir():
+        raise FileNotFoundError(f"dataset directory {d} not found")
+    csvs, jsons = set(), set()
+    for p in d.iterdir():
+        if p.name.startswith(".") or not p.is_file():
+            continue
+        if p.name.endswith(".csv"):
+            csvs.add(p.name[:-4])
+        elif p.name.endswith(".json"):
+            jsons.add(p.name[:-5])
+    trials = []
+    for name in sorted(csvs | jsons):
+        if name not in jsons:
+            warnings.warn(f"{d / (name + '.csv')}: CSV without its JSON (an incomplete "
+                          f"trial), skipped", stacklevel=2)
+            continue
+        if name not in csvs:
+            continue  # a lone JSON (manifest, results, ...) is not a trial
+        json_path = d / (name + ".json")
+        try:
+            doc = _load_json(json_path)
+        except ValueError as exc:
+            warnings.warn(f"{exc}; pair skipped", stacklevel=2)
+            continue
+        fmt = doc.get("format") if isinstance(doc, dict) else None
+        if not (isinstance(fmt, str) and fmt.startswith("hill-rig-trial/")):
+            warnings.warn(f"{json_path}: not a hill-rig trial (format {fmt!r}), pair skipped",
+                          stacklevel=2)
+            continue
+        try:
+            trials.append(read_trial(d / name, include_simulation=include_simulation,
+                                     include_states=include_states))
+        except ValueError as exc:
+            if strict:
+                raise
+            warnings.warn(f"{exc}; trial skipped", stacklevel=2)
+    return trials
+
+
+# ---------------------------------------------------------------------------------
+# helpers from a core TrialResult (duck-typed: no import of hill_rig_ros.model)
+
+def columns_from_result(result: Any, readings: Mapping[str, Any], *,
+                        states: bool = False) -> dict:
+    """Recording columns of a core TrialResult: time_s and stim from the result, the
+    instrument readings (``hill_rig_ros.instruments.instrument_readings``), and with
+    ``states=True`` the true states q, l_ce_m, l_m_m, v_m_m_per_s, f_mtc_N."""
+    cols = {"time_s": np.asarray(result.time_s, dtype=np.float64),
+            "stim": np.asarray(result.stim, dtype=np.float64),
+            "encoder_counts": readings["encoder_counts"],
+            "force_N": readings["force_N"]}
+    if readings.get("force_raw") is not None:
+        cols["force_raw"] = readings["force_raw"]
+    if states:
+        for col in STATE_COLUMNS:
+            cols[col] = np.asarray(getattr(result, col), dtype=np.float64)
+    return cols
+
+
+def meta_from_result(result: Any, instruments: Any, *, simulation: Mapping | None = None,
+                     **extra: Any) -> dict:
+    """Trial metadata for a core TrialResult and InstrumentParameters-like settings.
+
+    Uses result.mode, load_kg, length_m, release_time_s and plan (stim_on_s,
+    stim_duration_s, duration_s, stim_level when present). ``simulation`` is the
+    block saying what produced the trial (at least variant, parameter_file, seed);
+    ``extra`` keys (e.g. trial_index, condition, created_utc) are added as given.
+    """
+    mode = getattr(result.mode, "value", result.mode)
+    meta: dict[str, Any] = {
+        "format": FORMAT,
+        "mode": mode,
+        "load_kg": None if mode == "isometric" else result.load_kg,
+        "mtc_length_m": result.length_m,
+        "release_time_s": result.release_time_s if mode == "quick_release" else None,
+        "sample_rate_hz": instruments.sample_rate_hz,
+        "encoder": {"counts_per_rev": instruments.encoder_counts_per_rev,
+                    "reel_circumference_m": instruments.reel_circumference_m},
+        "force_transducer": {"range_N": instruments.transducer_range_N,
+                             "resolution_N": instruments.transducer_resolution_N,
+                             "noise_sd_N": instruments.transducer_noise_sd_N,
+                             "compliance_m_per_N": instruments.transducer_compliance_m_per_N},
+    }
+    plan = getattr(result, "plan", None)
+    if plan is not None:
+        for key in ("duration_s", "stim_on_s", "stim_duration_s", "stim_level"):
+            if getattr(plan, key, None) is not None:
+                meta[key] = getattr(plan, key)
+    meta.update(extra)
+    if simulation is not None:
+        meta["simulation"] = dict(simulation)
+    return meta
