@@ -67,10 +67,10 @@ setup(
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
     data_files=data_files,
     zip_safe=False,
-    # Lower bounds: the versions of Ubuntu 24.04 (the Kilted platform) for colcon users;
-    # upper bounds: below the next feature release, so a fresh install today gets the
-    # versions CI runs (numpy 2.4, scipy 1.17, matplotlib 3.11, numba 0.68) and no
-    # untested major or minor release later.
+    # Upper bounds: below the next feature release, so a fresh install gets the versions
+    # CI runs (numpy 2.4, scipy 1.17, pyyaml 6.0, matplotlib 3.11, numba 0.68) and no
+    # untested feature release later. Lower bounds: about what Ubuntu 24.04 (the Kilted
+    # platform) packages for colcon users; CI does not test them.
     install_requires=[
         "numpy>=1.26,<2.5",
         "scipy>=1.11,<1.18",
