@@ -236,10 +236,16 @@ def advance(y, t0, t1, stim, phase, P, flags, h, rtol, stats):
                         hi = mid
                     else:
                         lo = mid
-                _hermite(y, f0, y1, f1, h, hi, ye)
+                # the state at the event comes from a proper step of size theta h (the
+                # interpolant only locates theta): event states keep the method's order
+                he = hi * h
+                if stiff:
+                    stats[0] += _ros_step(y, f0, he, J, stim, phase, P, flags, k2, k3, k4, k5, f1, yt, ye, err, W, b)
+                else:
+                    stats[0] += _dopri_step(y, f0, he, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt, ye, err) - 1
                 for i in range(N):
                     y[i] = ye[i]
-                t = t + hi * h
+                t = t + he
                 if phase == P_RESTING:
                     phase = P_FREE
                     y[3] = 0.0
