@@ -9,12 +9,11 @@ import hashlib
 import json
 import re
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from hill_rig_ros.io import (FORMAT, HIDDEN_KEYS, read_dataset, read_trial, write_trial)
+from hill_rig_ros.io import FORMAT, HIDDEN_KEYS, read_dataset, read_trial, write_trial
 from hill_rig_ros.io import recording
 
 N = 1200
@@ -41,7 +40,7 @@ def _columns(mode="concentric", n=N, seed=0):
     rng = np.random.default_rng(seed)
     t = np.arange(n) / 1000.0
     cols = {"time_s": t, "stim": (t < 1.0).astype(float),
-            "encoder_counts": np.cumsum(rng.integers(-1, 4, n)).astype(np.int64)}
+            "encoder_counts": np.concatenate([[0], np.cumsum(rng.integers(-1, 4, n - 1))])}
     if mode == "isometric":
         cols["encoder_counts"] = np.zeros(n, dtype=np.int64)
         raw = rng.integers(-32768, 32769, n)
@@ -104,7 +103,8 @@ def test_same_inputs_give_byte_identical_files(tmp_path):
     write_trial(tmp_path / "a", "t", cols, meta)
     write_trial(tmp_path / "b", "t", cols, meta)
     for ext in (".csv", ".json"):
-        assert (tmp_path / "a" / f"t{ext}").read_bytes() == (tmp_path / "b" / f"t{ext}").read_bytes()
+        a, b = tmp_path / "a" / f"t{ext}", tmp_path / "b" / f"t{ext}"
+        assert a.read_bytes() == b.read_bytes()
 
 
 def test_json_records_the_csv_digest(tmp_path):
@@ -121,7 +121,8 @@ def test_rewriting_a_read_trial_reproduces_the_files(tmp_path):
     tr = read_trial(tmp_path / "a" / "t", include_simulation=True, include_states=True)
     write_trial(tmp_path / "b", "t", tr.columns, tr.meta)
     for ext in (".csv", ".json"):
-        assert (tmp_path / "a" / f"t{ext}").read_bytes() == (tmp_path / "b" / f"t{ext}").read_bytes()
+        a, b = tmp_path / "a" / f"t{ext}", tmp_path / "b" / f"t{ext}"
+        assert a.read_bytes() == b.read_bytes()
 
 
 # ------------------------------------------------------------------ empty force cells
@@ -490,3 +491,16 @@ def test_simulated_trial_through_instruments_reads_back_identical(tmp_path):
     assert con.force_N is None and con.encoder_counts.max() > 0
     assert np.max(np.abs(con.position_m - res.height_m)) <= 2.5e-6 * (1 + 1e-9)
     assert con.load_kg == 0.1 and iso.load_kg is None and con.meta["stim_duration_s"] == 0.3
+
+
+def test_encoder_counts_must_start_at_zero(tmp_path):
+    cols = _columns()
+    cols["encoder_counts"] = cols["encoder_counts"] + 3
+    assert _err(tmp_path, cols, _meta()) == \
+        "trial 't': column 'encoder_counts' must be 0 at trial start (sample 0), got 3"
+    _write_raw_pair(tmp_path, "u", _lab_csv(["0.0", "0.001"], [2, 3]),
+                    {**_meta(), "duration_s": 0.002})
+    with pytest.raises(ValueError, match=re.escape(
+            f"{tmp_path / 'u.csv'}: column 'encoder_counts' must be 0 at trial start "
+            f"(sample 0), got 2")):
+        read_trial(tmp_path / "u")

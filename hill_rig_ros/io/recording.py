@@ -261,6 +261,12 @@ def _check_stim(s: np.ndarray, where: str) -> None:
                          f"at sample {k}")
 
 
+def _check_counts_zeroed(c: np.ndarray, where: str) -> None:
+    if c[0] != 0:
+        raise ValueError(f"{where}: column 'encoder_counts' must be 0 at trial start "
+                         f"(sample 0), got {int(c[0])}")
+
+
 def _check_finite(name: str, a: np.ndarray, where: str, *, allow_nan: bool) -> None:
     bad = np.isinf(a) if allow_nan else ~np.isfinite(a)
     if np.any(bad):
@@ -403,6 +409,7 @@ def write_trial(directory: str | os.PathLike, name: str, columns: Mapping[str, A
     m = _check_meta(m, where)
     _check_time(cols["time_s"], m["sample_rate_hz"], where)
     _check_stim(cols["stim"], where)
+    _check_counts_zeroed(cols["encoder_counts"], where)
     if "n_samples" in m and m["n_samples"] != n:
         raise ValueError(f"{where}: key 'n_samples' is {m['n_samples']!r} but the columns "
                          f"have {n} rows")
@@ -719,6 +726,7 @@ def read_trial(path_or_stem: str | os.PathLike, *, include_simulation: bool = Fa
             _check_finite(col, columns[col], where, allow_nan=False)
     _check_time(columns["time_s"], meta["sample_rate_hz"], where)
     _check_stim(columns["stim"], where)
+    _check_counts_zeroed(columns["encoder_counts"], where)
     if meta.get("duration_s") is not None and \
             round(meta["duration_s"] * meta["sample_rate_hz"]) != len(body):
         raise ValueError(f"{json_path}: key 'duration_s' = {meta['duration_s']!r} s does not "
