@@ -670,7 +670,10 @@ def read_trial(path_or_stem: str | os.PathLike, *, include_simulation: bool = Fa
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise ValueError(f"{where}: not UTF-8 text: {exc}") from None
-    rows = list(csv.reader(text.splitlines()))
+    lines = text.splitlines()
+    # the spec has no quoting: a plain split is 2-3x faster than the csv module, which
+    # is kept for files that quote anyway
+    rows = list(csv.reader(lines)) if '"' in text else [ln.split(",") for ln in lines]
     if not rows:
         raise ValueError(f"{where}: empty file (no header row)")
     header = [h.strip() for h in rows[0]]
