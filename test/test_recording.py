@@ -504,3 +504,13 @@ def test_encoder_counts_must_start_at_zero(tmp_path):
             f"{tmp_path / 'u.csv'}: column 'encoder_counts' must be 0 at trial start "
             f"(sample 0), got 2")):
         read_trial(tmp_path / "u")
+
+
+def test_reader_tolerates_crlf_and_quoted_header_of_spreadsheet_exports(tmp_path):
+    meta = {**_meta(), "duration_s": 0.002}
+    del meta["simulation"]
+    text = '"time_s","stim","encoder_counts","force_N"\r\n0.0,1.0,0,\r\n0.001,1.0,2,\r\n'
+    (tmp_path / "t.csv").write_bytes(text.encode())
+    (tmp_path / "t.json").write_text(json.dumps({"format": FORMAT, **meta}))
+    tr = read_trial(tmp_path / "t")
+    assert tr.encoder_counts.tolist() == [0, 2] and tr.time_s.tolist() == [0.0, 0.001]
