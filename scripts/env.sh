@@ -31,7 +31,7 @@ if [ -z "${_hill_rig_env_file:-}" ] || [ ! -f "$_hill_rig_env_file" ]; then
 fi
 
 # Not exported: another checkout's scripts must not inherit this one's venv.
-_hill_rig_root=$(CDPATH= cd -- "$(dirname -- "$_hill_rig_env_file")/.." && pwd)
+_hill_rig_root=$(CDPATH='' cd -- "$(dirname -- "$_hill_rig_env_file")/.." && pwd)
 _hill_rig_venv=${HILL_RIG_VENV:-$_hill_rig_root/.venv}
 unset _hill_rig_env_file _hill_rig_root
 
