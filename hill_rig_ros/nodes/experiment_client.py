@@ -1,0 +1,179 @@
+"""Experiment client: runs a protocol file against the rig, only through the rig's ROS
+interfaces, and records every trial (Günther, Schmitt & Wank 2007, Sect. 2.1.2).
+
+    experiment_client [--protocol FILE] --out DIR [--rig /rig] [--first N] [--resume]
+                      [--wait-rests | --skip-rests] [--states] [--ros-args ...]
+
+Default protocol: config/protocol_paper.yaml (48 trials over 28 conditions). Each finished
+trial is written with hill_rig_ros.io.recording.write_trial (CSV then JSON, both atomic),
+so Ctrl-C or a crash keeps every finished trial and never leaves a half-written one that
+looks complete; ``--resume`` skips the trials already on disk. A trial that comes back
+with samples missing is run again (``--retries``). Progress (trial i of N, condition, time
+left) goes to the log and to the latched topic ``~/progress``. Rests are waited on a
+real-time rig and skipped in sim time (rig realtime_factor 0).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.utilities import remove_ros_args
+
+from ..protocol import Protocol, TimeLeft, format_progress, load_protocol, trial_name
+from .facade import RigClient, TrialIncomplete
+from .interfaces import contract
+
+NODE = "experiment_client"
+
+
+class ExperimentRunner:
+    """Runs ``protocol`` on the rig behind ``client`` and writes the trials to ``out_dir``.
+
+    ``wait_rests`` None: wait the rests only on a real-time rig. ``log`` receives the
+    progress lines. ``first`` limits the run to the first N trials.
+    """
+
+    def __init__(self, client: RigClient, protocol: Protocol, out_dir, *,
+                 wait_rests: bool | None = None, resume: bool = False, states: bool = False,
+                 retries: int = 1, first: int | None = None,
+                 log: Callable[[str], None] = print):
+        self.client = client
+        self.protocol = protocol
+        self.out_dir = Path(out_dir)
+        self.wait_rests = wait_rests
+        self.resume = resume
+        self.states = states
+        self.retries = int(retries)
+        self.trials = protocol.trials[:first] if first else protocol.trials
+        self.log = log
+        self.written: list[str] = []
+        self.skipped: list[str] = []
+        self.retried = 0
+        self._pub = contract().create_publisher(client.node, NODE, "progress")
+
+    def _progress(self, spec, status: str, left: float) -> None:
+        line = format_progress(spec, left, status)
+        self.log(line)
+        msg = contract().msg_type("std_msgs/msg/String")(data=json.dumps({
+            "trial": spec.index, "n_trials": spec.n_trials, "condition": spec.condition,
+            "label": spec.describe(), "series": spec.series, "status": status,
+            "time_left_s": left}))
+        self._pub.publish(msg)
+
+    def _write_manifest(self) -> None:
+        doc = {"format": "hill-rig-manifest/1", "protocol": self.protocol.name,
+               "protocol_file": self.protocol.source, "n_trials": len(self.trials),
+               "written": self.written, "rig": self.client.rig}
+        tmp = self.out_dir / ".manifest.json.tmp"
+        tmp.write_text(json.dumps(doc, indent=2) + "\n")
+        os.replace(tmp, self.out_dir / "manifest.json")
+
+    def run(self) -> dict:
+        c = self.client
+        wait_rests = (c.realtime_factor > 0) if self.wait_rests is None else self.wait_rests
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        clock = TimeLeft(wait_rests=wait_rests)
+        t_start = time.monotonic()
+        for i, spec in enumerate(self.trials):
+            name = trial_name(spec)
+            left = clock.estimate(self.trials[i:])
+            if self.resume and (self.out_dir / f"{name}.json").is_file():
+                self.skipped.append(name)
+                self._progress(spec, "already recorded, skipped", left)
+                continue
+            for attempt in range(self.retries + 1):
+                self._progress(spec, "running" if attempt == 0 else f"re-run {attempt}", left)
+                t0 = time.monotonic()
+                c.run(spec)
+                try:
+                    rec = c.wait_until_done()
+                except TrialIncomplete as exc:
+                    self.log(f"trial {spec.index}: {exc}")
+                    self.retried += 1
+                    if attempt == self.retries:
+                        raise
+                    continue
+                clock.record(spec.duration_s, time.monotonic() - t0)
+                rec.write(self.out_dir, name, states=self.states, overwrite=self.resume)
+                self.written.append(name)
+                self._write_manifest()
+                break
+            self._progress(spec, f"recorded {name}", clock.estimate(self.trials[i + 1:]))
+            if i + 1 < len(self.trials) and wait_rests:
+                c.rest(spec.rest_s)
+        wall = time.monotonic() - t_start
+        return {"written": len(self.written), "skipped": len(self.skipped),
+                "retried": self.retried, "wall_s": wall,
+                "sim_s": sum(t.duration_s for t in self.trials)}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="experiment_client", description=__doc__.split("\n\n")[0])
+    p.add_argument("--protocol", default=None,
+                   help="protocol file (hill-rig-protocol/1); default config/protocol_paper.yaml")
+    p.add_argument("--out", required=True, help="dataset directory to write the trials to")
+    p.add_argument("--rig", default="/rig", help="fully qualified name of the rig node")
+    p.add_argument("--first", type=int, default=None, help="run only the first N trials")
+    p.add_argument("--resume", action="store_true", help="skip trials already in --out")
+    p.add_argument("--retries", type=int, default=1,
+                   help="re-runs of a trial that came back incomplete (default 1)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--wait-rests", dest="wait_rests", action="store_true", default=None)
+    g.add_argument("--skip-rests", dest="wait_rests", action="store_false")
+    p.add_argument("--states", action="store_true",
+                   help="also record the true model states (rig needs publish_states:=true)")
+    p.add_argument("--timeout", type=float, default=15.0, help="discovery / service timeout, s")
+    return p
+
+
+def main(args=None) -> int:
+    argv = sys.argv if args is None else list(args)
+    opts = _parser().parse_args(remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    client = None
+    rc = 0
+    try:
+        client = RigClient(rig=opts.rig, timeout_s=opts.timeout, node_name=NODE)
+        log = client.node.get_logger().info
+        if not client.wait_for_rig():
+            log(f"rig {opts.rig} not found within {opts.timeout:g} s")
+            return 3
+        protocol = load_protocol(opts.protocol, l_m0_m=client.l_m0_m)
+        log(f"protocol {protocol.name}: {protocol.n_trials} trials over "
+            f"{len(protocol.conditions)} conditions, {protocol.sim_time_s:.1f} s recorded "
+            f"-> {opts.out}")
+        runner = ExperimentRunner(client, protocol, opts.out, wait_rests=opts.wait_rests,
+                                  resume=opts.resume, states=opts.states,
+                                  retries=opts.retries, first=opts.first, log=log)
+        summary = runner.run()
+        log(f"done: {summary['written']} trials written, {summary['skipped']} skipped, "
+            f"{summary['retried']} re-runs; {summary['sim_s']:.1f} s of trials in "
+            f"{summary['wall_s']:.1f} s wall ({summary['sim_s'] / summary['wall_s']:.1f}x)")
+    except (KeyboardInterrupt, ExternalShutdownException):
+        rc = 130
+        if client is not None and rclpy.ok():
+            try:  # stop the rig's running trial; finished trials are already on disk
+                client.reset()
+            except Exception:
+                pass
+        print("experiment_client: interrupted; every finished trial is on disk "
+              "(use --resume to continue)", file=sys.stderr)
+    except (ValueError, TimeoutError, TrialIncomplete) as exc:
+        print(f"experiment_client: {exc}", file=sys.stderr)
+        rc = 2
+    finally:
+        if client is not None:
+            client.close()
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
