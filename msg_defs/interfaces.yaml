@@ -182,6 +182,7 @@ nodes:
       reel_circumference_m:     {type: double, default: from params_file, unit: m, read_only: true, range: [1.0e-6, 10.0], desc: "reel circumference (count step = circumference / counts_per_rev)"}
       seed:               {type: integer, default: 0, range: [0, 2147483647], desc: "transducer noise seed; trial i uses noise seed seed * 1000000 + i"}
       realtime_factor:    {type: double,  default: 1.0, read_only: true, range: [0.0, 1000.0], desc: "device clock speed: 1 = wall clock, r > 0 = r times wall clock, 0 = as fast as possible (publishes /clock)"}
+      rt_priority:        {type: integer, default: 0, read_only: true, range: [0, 99], desc: "realtime_factor > 0: SCHED_FIFO priority of the device-loop thread (0 = normal scheduling; needs CAP_SYS_NICE or an rtprio limit, else a warning and normal scheduling)"}
       batch_size:         {type: integer, default: 50, read_only: true, range: [1, 1000], desc: "samples per ~/samples message"}
       publish_states:     {type: bool,    default: false, read_only: true, desc: "append the true model states to ~/samples (debugging, tests)"}
       clock_period_ticks: {type: integer, default: 1, read_only: true, range: [1, 1000], desc: "publish /clock every this many ticks (realtime_factor = 0)"}

@@ -206,6 +206,9 @@ class RigNode(Node):
         self._late_max_s = 0.0
         self._late_ticks = 0
         self._paced_ticks = 0
+        self._win_hist = list(self._hist)   # cumulative histogram at the last /diagnostics
+        self._win_max_s = 0.0
+        self._win_late = 0
         self._ticks = 0
         self._stim_rejected = 0
         self._stim_clamped = 0
@@ -444,6 +447,18 @@ class RigNode(Node):
         else:
             self._epoch_ns = 0
         period_ns = 0 if rtf == 0.0 else int(round(1_000_000 / rtf))
+        prio = int(self._p("rt_priority"))
+        if period_ns and prio > 0:
+            # SCHED_FIFO for this thread only: the wake-up at each deadline then does not
+            # queue behind ordinary processes (a paced loop sleeps most of the time, so it
+            # cannot starve the machine). Needs CAP_SYS_NICE / root / an rtprio limit.
+            try:
+                os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO,
+                                      os.sched_param(prio))
+                self.get_logger().info(f"device loop runs SCHED_FIFO priority {prio}")
+            except (PermissionError, OSError, AttributeError) as exc:
+                self.get_logger().warning(f"rt_priority {prio} not granted ({exc}); "
+                                          "the device loop runs with normal scheduling")
         t0 = time.monotonic_ns()
         self._wall_t0 = t0
         n = 0  # paced ticks since t0
@@ -461,6 +476,8 @@ class RigNode(Node):
                     self._late_ticks += 1
                 if late_s > self._late_max_s:
                     self._late_max_s = late_s
+                if late_s > self._win_max_s:
+                    self._win_max_s = late_s
                 self._paced_ticks += 1
                 n += 1
             with self._lock:
@@ -689,8 +706,12 @@ class RigNode(Node):
         msg = self._c.msg_type("std_msgs/msg/String")(data=json.dumps(self.state()))
         self.pub_state.publish(msg)
 
-    def diagnostics(self) -> dict:
-        """Loop statistics (also the values of the /diagnostics status)."""
+    def diagnostics(self, window: bool = False) -> dict:
+        """Loop statistics (also the values of the /diagnostics status). ``window``: add
+        the lateness statistics since the previous call with window=True (the 1 Hz
+        /diagnostics): ticks_window, late_ticks_window, lateness_max_window_s and the
+        window's histogram lateness_hist_window_us (JSON {microseconds: ticks}, 1 us bins,
+        the last bin holds everything >= 20 ms), so a benchmark can leave out start-up."""
         with self._lock:
             n = self._paced_ticks
             hist = list(self._hist)
@@ -705,7 +726,17 @@ class RigNode(Node):
                     if acc >= target:
                         return us * 1e-6
                 return _HIST_US * 1e-6
-            return {
+            extra = {}
+            if window:
+                prev = self._win_hist
+                win = {us: c - p for us, (c, p) in enumerate(zip(hist, prev)) if c != p}
+                extra = {"ticks_window": sum(win.values()),
+                         "late_ticks_window": sum(c for us, c in win.items() if us >= 1000),
+                         "lateness_max_window_s": self._win_max_s,
+                         "lateness_hist_window_us": json.dumps(win, separators=(",", ":"))}
+                self._win_hist = hist
+                self._win_max_s = 0.0
+            return {**extra, 
                 "ticks": self._ticks,
                 "k_device": self._k_device,
                 "late_ticks": self._late_ticks,
@@ -727,7 +758,7 @@ class RigNode(Node):
 
     def _publish_diagnostics(self) -> None:
         T = self._c.msg_type
-        d = self.diagnostics()
+        d = self.diagnostics(window=True)
         st = T("diagnostic_msgs/msg/DiagnosticStatus")()
         st.name = "rig: device loop"
         st.hardware_id = "hill_rig_ros virtual rig"
