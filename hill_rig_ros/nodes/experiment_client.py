@@ -114,6 +114,71 @@ class ExperimentRunner:
                 "sim_s": sum(t.duration_s for t in self.trials)}
 
 
+def run_protocol_through_ros(dataset, *, params: str | None = None,
+                             variant: str = "serial_damping_force_dependent", seed: int = 0,
+                             protocol: str | None = None, first: int | None = None,
+                             log: Callable[[str], None] = print, isolated: bool = True) -> dict:
+    """Run a protocol (default the paper's) through a rig node and the experiment client
+    in this process, as fast as possible (realtime_factor 0), writing the trials to
+    ``dataset``. ``isolated``: a private Context with discovery range OFF, so no other
+    ROS graph on the machine sees it or disturbs it. Returns the runner's summary."""
+    import threading
+
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from .rig_node import RigNode
+
+    ctx = Context()
+    saved = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
+    if isolated:
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"  # read by rcl at init
+    try:
+        rclpy.init(context=ctx)
+    finally:
+        if isolated:
+            if saved is None:
+                os.environ.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
+            else:
+                os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = saved
+    overrides = [Parameter("realtime_factor", value=0.0), Parameter("variant", value=variant),
+                 Parameter("seed", value=int(seed))]
+    if params:
+        overrides.append(Parameter("params_file", value=str(params)))
+    rig = client = None
+    executor = SingleThreadedExecutor(context=ctx)
+    stop = threading.Event()
+    thread = None
+    try:
+        rig = RigNode(context=ctx, parameter_overrides=overrides)
+        executor.add_node(rig)
+
+        def spin():
+            while not stop.is_set() and ctx.ok():
+                executor.spin_once(timeout_sec=0.05)
+        thread = threading.Thread(target=spin, name="rig-executor", daemon=True)
+        thread.start()
+        client = RigClient(context=ctx, node_name=NODE)
+        if not client.wait_for_rig():
+            raise TimeoutError("the in-process rig node did not answer")
+        proto = load_protocol(protocol, l_m0_m=client.l_m0_m)
+        log(f"protocol {proto.name}: {proto.n_trials} trials over {len(proto.conditions)} "
+            f"conditions through ROS (rig node + experiment client, sim time)")
+        return ExperimentRunner(client, proto, dataset, first=first, log=log).run()
+    finally:
+        if client is not None:
+            client.close()
+        stop.set()
+        if thread is not None:
+            thread.join(timeout=5.0)
+        if rig is not None:
+            executor.remove_node(rig)
+            rig.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown(context=ctx)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="experiment_client", description=__doc__.split("\n\n")[0])
     p.add_argument("--protocol", default=None,
@@ -165,7 +230,7 @@ def main(args=None) -> int:
                 pass
         print("experiment_client: interrupted; every finished trial is on disk "
               "(use --resume to continue)", file=sys.stderr)
-    except (ValueError, TimeoutError, TrialIncomplete) as exc:
+    except (ValueError, TimeoutError, TrialIncomplete, FileExistsError) as exc:
         print(f"experiment_client: {exc}", file=sys.stderr)
         rc = 2
     finally:
