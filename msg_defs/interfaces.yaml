@@ -265,6 +265,8 @@ state_keys:
   trial: "id of the current / last trial (0 before the first)"
   k: "sample index in the trial (trial time k * 1 ms)"
   k_device: "device tick of this state"
+  k_device0: "device tick of sample 0 of the current / last trial (null before the first)"
+  epoch_ns: "device clock epoch: a sample's stamp is epoch_ns + k_device * 1 ms"
   stamp_s: "device clock, s"
   mode: "isometric | concentric | quick_release"
   load_kg: "kg (null in isometric mode)"

@@ -429,6 +429,22 @@ def test_mode_change_refused_mid_trial(ros):
     assert rig.state()["mode"] == "isometric" and rig.state()["phase"] == "clamped"
 
 
+def test_params_file_and_overrides_at_start_up():
+    """config/rig_node.yaml loads as a --params-file (nested plan.* keys), -p overrides it."""
+    ctx = Context()
+    path = os.path.join(os.path.dirname(__file__), "..", "config", "rig_node.yaml")
+    rclpy.init(context=ctx, args=["rig_node", "--ros-args", "--params-file", path,
+                                  "-p", "mode:=isometric", "-p", "plan.duration_s:=2.5"])
+    try:
+        rig = RigNode(context=ctx, start=False)
+        assert rig.get_parameter("plan.duration_s").value == 2.5
+        assert rig.get_parameter("plan.stim_duration_s").value == 1.0
+        assert rig.state()["mode"] == "isometric" and rig.state()["phase"] == "clamped"
+        rig.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
 def test_bad_start_up_parameter_is_refused_with_its_reason(ros):
     with pytest.raises(ValueError, match="variant = 'x' refused: allowed values are"):
         RigNode(context=ros.ctx, parameter_overrides=[Parameter("variant", value="x")])

@@ -191,6 +191,7 @@ class RigNode(Node):
         self._plan_stim = None
         self._release_k = None
         self._k0 = 0              # rig.k at trial start (0: start_trial resets)
+        self._k_device0 = None    # device tick of the current / last trial's sample 0
         self._events: list[dict] = []
         self._events_dropped = 0
         self._noise_seed = None
@@ -583,6 +584,7 @@ class RigNode(Node):
         plan = self._next_plan
         self._rig.reset()
         self._k0 = 0
+        self._k_device0 = self._k_device
         self._trial += 1
         self._plan = plan
         self._plan_stim = plan.stim_array()
@@ -676,6 +678,8 @@ class RigNode(Node):
             "trial": self._trial,
             "k": rig.k - self._k0,
             "k_device": self._k_device,
+            "k_device0": self._k_device0,
+            "epoch_ns": self._epoch_ns,
             "stamp_s": (self._epoch_ns + self._k_device * 1_000_000) * 1e-9,
             "mode": rig.mode.value,
             "load_kg": rig.load_kg,
