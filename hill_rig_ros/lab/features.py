@@ -105,6 +105,42 @@ def _vp_residual(tau, y, f_hz, sigma, trend_order, T):
     return y - B @ c, c
 
 
+class _Projected:
+    """Variable projection with the polynomial trend projected out once: for a trial
+    (f, sigma) only the two sinusoid columns are projected and a 2x2 system solved."""
+
+    def __init__(self, tau, y, trend_order, T):
+        self.tau = tau
+        Q, _ = np.linalg.qr(np.column_stack([(tau / T) ** k for k in range(trend_order + 1)]))
+        self.Q = Q
+        self.y = y - Q @ (Q.T @ y)
+
+    def _cols(self, f_hz, sigma):
+        # f_hz, sigma: arrays (G,) -> projected sinusoid columns, cos and sin, each (G, n)
+        e = np.exp(-np.multiply.outer(sigma, self.tau))
+        ph = 2.0 * math.pi * np.multiply.outer(f_hz, self.tau)
+        c, s = e * np.cos(ph), e * np.sin(ph)
+        c -= (c @ self.Q) @ self.Q.T
+        s -= (s @ self.Q) @ self.Q.T
+        return c, s
+
+    def ssr(self, f_hz, sigma) -> np.ndarray:
+        c, s = self._cols(np.atleast_1d(f_hz), np.atleast_1d(sigma))
+        a11, a22, a12 = np.einsum("gn,gn->g", c, c), np.einsum("gn,gn->g", s, s), np.einsum("gn,gn->g", c, s)
+        b1, b2 = c @ self.y, s @ self.y
+        det = a11 * a22 - a12 ** 2
+        det = np.where(det > 0, det, np.inf)
+        # y'y - b' A^-1 b
+        q = (a22 * b1 ** 2 - 2 * a12 * b1 * b2 + a11 * b2 ** 2) / det
+        return float(self.y @ self.y) - q
+
+    def residual(self, f_hz, sigma) -> np.ndarray:
+        c, s = self._cols(np.array([f_hz]), np.array([sigma]))
+        C = np.column_stack([c[0], s[0]])
+        coef, *_ = np.linalg.lstsq(C, self.y, rcond=None)
+        return self.y - C @ coef
+
+
 def fit_damped_oscillation(t, y, t_start: float | None = None, window_s: float | None = None,
                            trend_order: int = 2, f_range_hz: tuple[float, float] = (4.0, 45.0),
                            max_damping_ratio: float = 0.9,
@@ -113,7 +149,7 @@ def fit_damped_oscillation(t, y, t_start: float | None = None, window_s: float |
 
     Variable projection: for a trial (f, sigma) the trend coefficients and the two
     sinusoid coefficients follow from linear least squares, so the non-linear search is
-    two-dimensional; a grid over f (0.5 Hz steps) and zeta seeds ``least_squares``, which
+    two-dimensional; a grid over f (1 Hz steps) and zeta seeds ``least_squares``, which
     avoids locking onto a harmonic. ``init`` = (frequency_hz, damping_ratio) skips the grid
     (warm start, e.g. the model's trace seeded by the data's fit). Uncertainty: Gauss-Newton covariance of all
     parameters, scaled by the residual variance and by ``autocorrelation_inflation``.
@@ -140,31 +176,27 @@ def fit_damped_oscillation(t, y, t_start: float | None = None, window_s: float |
         raise ValueError(f"window of {T:g} s is shorter than one period of f_range_hz low = "
                          f"{f_range_hz[0]:g} Hz")
     n = tau.size
-    if init is not None:
-        f_init = float(np.clip(init[0], f_range_hz[0], f_range_hz[1]))
-        z = float(np.clip(init[1], 0.0, max_damping_ratio))
-        s_init = z * 2 * math.pi * f_init / math.sqrt(1 - z * z)
-    else:
-        # grid search over (f, zeta): cheap (small linear least-squares problems)
-        best = (np.inf, None)
-        for f in np.arange(f_range_hz[0], f_range_hz[1] + 1e-9, 0.5):
-            w = 2 * math.pi * f
-            for z in (0.02, 0.06, 0.12, 0.2, 0.3, 0.45, 0.6):
-                if z > max_damping_ratio:
-                    continue
-                s = z * w / math.sqrt(1 - z * z)
-                r, _ = _vp_residual(tau, yy, f, s, trend_order, T)
-                ssr = float(r @ r)
-                if ssr < best[0]:
-                    best = (ssr, (f, s))
-        f_init, s_init = best[1]
+    vp = _Projected(tau, yy, trend_order, T)
 
     def sigma_max(f):
         z = max_damping_ratio
         return z * 2 * math.pi * f / math.sqrt(1 - z * z)
 
     s_hi = sigma_max(f_range_hz[1])
-    sol = optimize.least_squares(lambda x: _vp_residual(tau, yy, x[0], x[1], trend_order, T)[0],
+    if init is not None:
+        f_init = float(np.clip(init[0], f_range_hz[0], f_range_hz[1]))
+        z = float(np.clip(init[1], 0.0, max_damping_ratio))
+        s_init = z * 2 * math.pi * f_init / math.sqrt(1 - z * z)
+    else:
+        # grid over (f, zeta), all at once: avoids locking onto a harmonic
+        fg, zg = np.meshgrid(np.arange(f_range_hz[0], f_range_hz[1] + 1e-9, 1.0),
+                             np.array([z for z in (0.03, 0.1, 0.2, 0.35, 0.55)
+                                       if z <= max_damping_ratio]))
+        fg, zg = fg.ravel(), zg.ravel()
+        sg = zg * 2 * math.pi * fg / np.sqrt(1 - zg * zg)
+        k = int(np.argmin(vp.ssr(fg, sg)))
+        f_init, s_init = float(fg[k]), float(sg[k])
+    sol = optimize.least_squares(lambda x: vp.residual(x[0], x[1]),
                                  x0=[f_init, min(s_init, 0.999 * s_hi)],
                                  bounds=([f_range_hz[0], 0.0], [f_range_hz[1], s_hi]),
                                  x_scale=[1.0, 10.0], method="trf")

@@ -34,6 +34,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 from scipy import optimize
 
+from ._blas import single_threaded_blas
 from .data import LabTrial
 from .mechanisms import (
     DEFAULT_FREE, SEE_LINEAR_PART, ModelSpec, ParameterSpec, get_value, parameter_spec, set_values,
@@ -284,7 +285,12 @@ def assess(problem: FitProblem, z: np.ndarray, J: np.ndarray, r: np.ndarray, pre
 
 def fit(problem: FitProblem, z0: np.ndarray | None = None, max_nfev: int = 60,
         ftol: float = 1e-9, xtol: float = 1e-9, assess_result: bool = True) -> FitResult:
-    """Least-squares fit of ``problem`` from ``z0`` (default: the spec's values)."""
+    """Least-squares fit of ``problem`` from ``z0`` (default: the spec's values):
+    ``scipy.optimize.least_squares``, trust-region reflective on the box [0, 1]^p with
+    the exact (SVD) trust-region solver and the parallel finite-difference Jacobian, at
+    most ``max_nfev`` residual evaluations. (A plain projected Levenberg-Marquardt and
+    the LSMR solver were tried: both needed up to twice the simulations on the
+    ill-conditioned base fits.)"""
     t0 = time.perf_counter()
     z0 = problem.start_z() if z0 is None else np.clip(np.asarray(z0, float), 0.0, 1.0)
     n0 = (problem.n_fun, problem.n_jac)
@@ -295,20 +301,22 @@ def fit(problem: FitProblem, z0: np.ndarray | None = None, max_nfev: int = 60,
                          float(r @ r) / max(r.size, 1), 1, 0, time.perf_counter() - t0, "nothing free", preds)
     # keep the start strictly inside so that the first step can go both ways
     z0 = np.clip(z0, 1e-9, 1 - 1e-9)
-    sol = optimize.least_squares(problem.residual, z0, jac=problem.jacobian, bounds=(0.0, 1.0),
-                                 method="trf", x_scale=1.0, ftol=ftol, xtol=xtol, gtol=1e-12,
-                                 max_nfev=max_nfev)
-    z = sol.x
+    with single_threaded_blas():
+        sol = optimize.least_squares(problem.residual, z0, jac=problem.jacobian, bounds=(0.0, 1.0),
+                                     method="trf", x_scale=1.0, ftol=ftol, xtol=xtol, gtol=1e-12,
+                                     max_nfev=max_nfev)
+    z, message = sol.x, str(sol.message)
     preds = problem.predictions(z)
     r = problem.residual_from(preds)
-    J = sol.jac if sol.jac is not None and sol.jac.shape == (r.size, len(problem.free)) else problem.jacobian(z)
+    J = sol.jac if sol.jac is not None and sol.jac.shape == (r.size, len(problem.free)) \
+        else problem.jacobian(z)
     if assess_result:
         cov, est, warns = assess(problem, z, J, r, preds)
     else:
         cov, est, warns = np.full((len(z), len(z)), np.nan), {}, []
     return FitResult(problem, z, problem.values_of(z), problem.spec_at(z), r, np.asarray(J), cov, est,
                      float(r @ r) / max(r.size, 1), problem.n_fun - n0[0], problem.n_jac - n0[1],
-                     time.perf_counter() - t0, str(sol.message), preds, warns)
+                     time.perf_counter() - t0, message, preds, warns)
 
 
 def free_specs(names: Sequence[str] | None) -> list[ParameterSpec]:

@@ -147,13 +147,21 @@ def loo(fitres: FitResult, ridge: float = 1.0) -> LooResult:
     groups = _groups(pr, prob.fit_trials)
     total, n_tot = 0.0, 0
     by_group, preds_by_group = {}, {}
+    p = J.shape[1]
+    H_all, g_all = J.T @ J, J.T @ r
     for g, members in groups.items():
         held = prob.rows(members)
-        mask = np.ones(r.size, bool)
-        mask[held] = False
-        A = np.vstack([J[mask], math.sqrt(ridge) * np.eye(J.shape[1])])
-        b = np.concatenate([-r[mask], np.zeros(J.shape[1])])
-        sol = optimize.lsq_linear(A, b, bounds=(-z, 1.0 - z), method="bvls" if J.shape[1] <= 20 else "trf")
+        # normal equations of the remaining rows, compressed to a p x p least-squares
+        # problem ||R d + R^-T J'r||^2 (R'R = J'J without the held-out rows + ridge)
+        H = H_all - J[held].T @ J[held] + ridge * np.eye(p)
+        b = g_all - J[held].T @ r[held]
+        try:
+            R = np.linalg.cholesky(H).T
+        except np.linalg.LinAlgError:
+            w, V = np.linalg.eigh(H)
+            R = (V * np.sqrt(np.maximum(w, 1e-12))).T
+        rhs = -np.linalg.solve(R.T, b)
+        sol = optimize.lsq_linear(R, rhs, bounds=(-z, 1.0 - z), method="bvls")
         zg = np.clip(z + sol.x, 0.0, 1.0)
         conds = pr.conditions_for(members)
         preds = pr.predict(prob.spec_at(zg), conds)

@@ -1,0 +1,128 @@
+"""Command line of the model lab: ``hill-rig analyze`` and ``hill-rig make-dataset``.
+
+``add_subcommands(subparsers)`` registers both on the ``hill-rig`` parser
+(hill_rig_ros/cli.py); each sets ``func=run``. ``main(argv)`` runs them stand-alone
+(``python -m hill_rig_ros.lab.cli analyze ...``).
+
+    hill-rig analyze DATASET_DIR [--params FILE] --json RESULT.json --report REPORT_DIR
+                     [--free NAME,NAME,...] [--effort thorough|fast] [--workers N] [--quiet]
+    hill-rig make-dataset OUT_DIR [--mechanism NAME] [--magnitude X] [--set NAME=VALUE ...]
+                     [--protocol paper|reduced|tiny] [--seed N] [--params FILE]
+                     [--base NAME=VALUE ...] [--overwrite]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+__all__ = ["add_subcommands", "run", "main"]
+
+
+def _pairs(items, what: str) -> dict[str, float]:
+    out = {}
+    for it in items or []:
+        name, sep, val = it.partition("=")
+        if not sep:
+            raise ValueError(f"{what} {it!r}; expected NAME=VALUE")
+        try:
+            out[name.strip()] = float(val)
+        except ValueError:
+            raise ValueError(f"{what} {it!r}: {val!r} is not a number") from None
+    return out
+
+
+def add_subcommands(subparsers) -> None:
+    """Register ``analyze`` and ``make-dataset`` on an argparse subparsers object."""
+    from .mechanisms import DEFAULT_FREE, mechanism_names
+    p = subparsers.add_parser("analyze", help="model lab: fit, diagnose, name the cause, extend, measure the gain",
+                              description="Run the model lab on a dataset in the recording format "
+                                          "(docs/model-lab.md).")
+    p.add_argument("dataset", metavar="DATASET_DIR", help="directory of trials (NAME.csv + NAME.json)")
+    p.add_argument("--params", metavar="FILE", default=None,
+                   help="parameter file with the known quantities and start values (default config/table2.yaml)")
+    p.add_argument("--json", metavar="RESULT.json", default=None, help="write the result here")
+    p.add_argument("--report", metavar="REPORT_DIR", default=None, help="write report.md and figures here")
+    p.add_argument("--free", metavar="NAMES", default=None,
+                   help="comma-separated base parameters to fit (default: " + ",".join(DEFAULT_FREE) + ")")
+    p.add_argument("--effort", choices=("thorough", "fast"), default="thorough",
+                   help="optimiser budget (default thorough)")
+    p.add_argument("--workers", type=int, default=None, help="simulation threads (default: CPU count, max 4)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=run, lab_command="analyze")
+
+    p = subparsers.add_parser("make-dataset", help="write a simulated protocol dataset with a hidden mechanism",
+                              description="Simulate a protocol with a chosen mechanism and magnitude through "
+                                          "the instrument models and write it in the recording format.")
+    p.add_argument("out", metavar="OUT_DIR")
+    p.add_argument("--mechanism", default="none", choices=mechanism_names(),
+                   help="mechanism to hide (default none)")
+    p.add_argument("--magnitude", type=float, default=None,
+                   help="value of the mechanism's first parameter (default: middle of its draw range)")
+    p.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="another parameter of the mechanism, e.g. R_SE=0.01 (repeatable)")
+    p.add_argument("--base", action="append", metavar="NAME=VALUE",
+                   help="base parameter of the truth that differs from the parameter file (repeatable)")
+    p.add_argument("--protocol", default="paper", choices=("paper", "reduced", "tiny"),
+                   help="paper = 48 trials of Sect. 2.1.2 (default); reduced = 8 short trials")
+    p.add_argument("--seed", type=int, default=0, help="transducer noise seed (default 0)")
+    p.add_argument("--params", metavar="FILE", default=None, help="parameter file (default config/table2.yaml)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing trials of the same names")
+    p.set_defaults(func=run, lab_command="make-dataset")
+
+
+def run(args) -> int:
+    """Execute a parsed ``analyze`` / ``make-dataset`` command; returns the exit status."""
+    if args.lab_command == "analyze":
+        from .api import analyze
+        from .identify import print_progress
+        free = None if args.free is None else [s.strip() for s in args.free.split(",") if s.strip()]
+        res = analyze(args.dataset, params=args.params, free=free, effort=args.effort, workers=args.workers,
+                      progress=None if args.quiet else print_progress, json_path=args.json,
+                      report_dir=args.report)
+        g = res["gain"]
+        print(f"cause: {res['cause']}  (margin {res['margin']:.4g}; ranking: "
+              + ", ".join(r["cause"] for r in res["ranking"][:4]) + ")")
+        for line in res["findings"][:6]:
+            print(f"  - {line}")
+        if g:
+            print(f"held-out velocity RMSE {g['velocity_rmse_base_m_per_s']} -> {g['velocity_rmse_extended_m_per_s']} "
+                  f"m/s; force RMSE {g['force_rmse_base_N']} -> {g['force_rmse_extended_N']} N")
+        if args.json:
+            print(f"wrote {args.json}")
+        if args.report:
+            print(f"wrote {args.report}/report.md")
+        return 0
+    if args.lab_command == "make-dataset":
+        from .dataset import make_dataset
+        extra = _pairs(args.set, "--set")
+        magnitude = None
+        if args.magnitude is not None or extra:
+            from .mechanisms import MECHANISMS
+            if args.mechanism == "none":
+                raise ValueError("--magnitude/--set need a --mechanism other than none")
+            magnitude = dict(extra)
+            if args.magnitude is not None:
+                magnitude[MECHANISMS[args.mechanism].parameters[0].spec.name] = args.magnitude
+        man = make_dataset(args.out, args.mechanism, magnitude, protocol=args.protocol, seed=args.seed,
+                           params=args.params, base_overrides=_pairs(args.base, "--base") or None,
+                           overwrite=args.overwrite)
+        print(json.dumps({k: man[k] for k in ("mechanism", "mechanism_parameters", "protocol", "seed")}))
+        print(f"wrote {len(man['trials'])} trials to {args.out}")
+        return 0
+    raise ValueError(f"unknown lab command {args.lab_command!r}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="hill-rig-lab")
+    add_subcommands(ap.add_subparsers(dest="command", required=True))
+    args = ap.parse_args(argv)
+    try:
+        return run(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"hill-rig {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

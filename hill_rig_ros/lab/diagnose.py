@@ -1,0 +1,284 @@
+"""What the model gets wrong: the paper's features, data against model, with uncertainty.
+
+For every trial the same extractors (``features``) run on the measured signal and on the
+model's *predicted measurement*: the model's load height read through the encoder's
+quantisation and the same smoother as the data, or its MTC tension for the transducer.
+The extractors' biases therefore cancel in the comparison.
+
+Feature SDs: data features from their extractor (fit covariance, noise propagation);
+model features from the parameter uncertainty, by simulating a few parameter sets drawn
+from the fit's Gauss-Newton covariance (Monte Carlo; a small draw count gives a rough but
+honest spread) combined with the extractor's own SD.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from . import features as F
+from .data import LabTrial, smooth_position
+from .identify import FitResult
+from .simulate import Prediction
+
+__all__ = ["TrialFeatures", "Discrepancy", "trial_features", "model_features", "compare", "findings",
+           "FEATURE_UNITS", "predicted_signals"]
+
+#: Feature name -> unit (what RESULT.json's "discrepancies" carry).
+FEATURE_UNITS = {
+    "lift_off_latency_s": "s",
+    "peak_velocity_m_per_s": "m/s",
+    "oscillation_frequency_hz": "Hz",
+    "damping_ratio": "1",
+    "oscillation_amplitude_m_per_s": "m/s",
+    "force_at_release_N": "N",
+    "passive_force_N": "N",
+    "plateau_force_N": "N",
+    "rise_time_s": "s",
+    "residual_peak_hz": "Hz",
+}
+
+
+@dataclass
+class TrialFeatures:
+    """Feature values and SDs of one trial (one signal: data or model)."""
+    values: dict[str, float] = field(default_factory=dict)
+    sds: dict[str, float] = field(default_factory=dict)
+    oscillation: F.OscillationFeatures | None = None
+
+    def put(self, name, value, sd):
+        self.values[name] = float(value) if value is not None else float("nan")
+        self.sds[name] = float(sd) if sd is not None else float("nan")
+
+
+@dataclass
+class Discrepancy:
+    trial: str
+    feature: str
+    data: float
+    model: float
+    unit: str
+    data_sd: float
+    model_sd: float
+    model_extended: float | None = None
+
+    @property
+    def z(self) -> float:
+        s = math.sqrt(np.nansum([self.data_sd ** 2, self.model_sd ** 2]))
+        return (self.model - self.data) / s if s > 0 else float("inf") * np.sign(self.model - self.data)
+
+    def as_dict(self) -> dict:
+        def num(x):
+            return None if x is None or not math.isfinite(x) else float(x)
+        d = {"trial": self.trial, "feature": self.feature, "data": num(self.data), "model": num(self.model),
+             "unit": self.unit, "data_sd": num(self.data_sd), "model_sd": num(self.model_sd), "z": num(self.z)}
+        if self.model_extended is not None:
+            d["model_extended"] = num(self.model_extended)
+        return d
+
+
+def predicted_signals(t: LabTrial, pred: Prediction) -> dict[str, np.ndarray]:
+    """The model's predicted measurement of trial ``t``: quantised encoder position and its
+    smoothed velocity / acceleration (concentric, quick release) or force (isometric)."""
+    n = t.time_s.size
+    if t.mode == "isometric":
+        f = np.full(n, np.nan)
+        m = min(n, pred.force_N.size)
+        f[:m] = pred.force_N[:m]
+        return {"force_N": f}
+    r = t.encoder_resolution_m
+    h = np.zeros(n)
+    m = min(n, pred.height_m.size)
+    h[:m] = pred.height_m[:m]
+    if m < n:
+        h[m:] = h[m - 1]
+    pos = np.floor(h / r + 0.5) * r
+    start = int(round(t.motion_start_s * t.sample_rate_hz))
+    v, a = smooth_position(pos, t.sample_rate_hz, r, start_index=start)
+    return {"position_m": pos, "velocity_m_per_s": v, "acceleration_m_per_s2": a, "height_m": h}
+
+
+def _motion_features(t: LabTrial, pos, vel, init=None, osc_window_s: float = 0.3) -> TrialFeatures:
+    out = TrialFeatures()
+    tt = t.time_s
+    t0 = t.motion_start_s
+    t_end = t.window[1]
+    sig_v = t.sigma_velocity_m_per_s if math.isfinite(t.sigma_velocity_m_per_s) else 1e-4
+    if t.mode == "concentric":
+        lo = F.lift_off_time(tt, pos)
+        out.put("lift_off_latency_s", None if lo is None else lo - t.stim_on_s,
+                1.0 / t.sample_rate_hz / math.sqrt(12.0) * math.sqrt(2.0))
+        t_move = lo if lo is not None else t0
+    else:
+        fr, fr_sd = F.force_at_release(tt, pos, t.release_s, t.load_kg, 9.81, t.sigma_position_m)
+        out.put("force_at_release_N", fr, fr_sd)
+        t_move = t0
+    sel = (tt >= t_move) & (tt <= t_end)
+    if sel.sum() < 30:
+        return out
+    pv, _ = F.peak_velocity(tt, vel, t_move, min(osc_window_s, t_end - t_move))
+    out.put("peak_velocity_m_per_s", pv, sig_v)
+    try:
+        win = min(osc_window_s, t_end - F.first_local_max(tt, vel, t_move))
+        osc = F.oscillation_after_liftoff(tt[sel], vel[sel], t_move, window_s=win, init=init)
+    except ValueError:
+        osc = None
+    if osc is not None:
+        out.oscillation = osc
+        out.put("oscillation_frequency_hz", osc.frequency_hz, osc.frequency_sd_hz)
+        out.put("damping_ratio", osc.damping_ratio, osc.damping_ratio_sd)
+        out.put("oscillation_amplitude_m_per_s", osc.amplitude, osc.amplitude_sd)
+    return out
+
+
+def trial_features(t: LabTrial) -> TrialFeatures:
+    """Features of the measured trial."""
+    if t.mode == "isometric":
+        out = TrialFeatures()
+        iso = F.isometric_features(t.time_s, np.nan_to_num(t.force_N), t.stim_on_s,
+                                   t.stim_on_s + t.stim_duration_s, t.sigma_force_N)
+        out.put("passive_force_N", iso.passive_N, iso.passive_sd_N)
+        out.put("plateau_force_N", iso.plateau_N, iso.plateau_sd_N)
+        out.put("rise_time_s", iso.rise_time_s, iso.rise_time_sd_s)
+        return out
+    return _motion_features(t, t.position_m, t.velocity_m_per_s)
+
+
+def model_features(t: LabTrial, pred: Prediction, init: tuple[float, float] | None = None) -> TrialFeatures:
+    """Features of the model's predicted measurement of trial ``t`` (``init`` warm-starts
+    the oscillation fit, e.g. for parameter draws around a fitted model)."""
+    sig = predicted_signals(t, pred)
+    if t.mode == "isometric":
+        out = TrialFeatures()
+        iso = F.isometric_features(t.time_s, np.nan_to_num(sig["force_N"]), t.stim_on_s,
+                                   t.stim_on_s + t.stim_duration_s, 1e-6)
+        out.put("passive_force_N", iso.passive_N, 0.0)
+        out.put("plateau_force_N", iso.plateau_N, 0.0)
+        out.put("rise_time_s", iso.rise_time_s, 0.0)
+        return out
+    return _motion_features(t, sig["position_m"], sig["velocity_m_per_s"], init=init)
+
+
+def residual_spectrum(t: LabTrial, pred: Prediction) -> tuple[np.ndarray, np.ndarray, str]:
+    """Amplitude spectral density of data - model in the analysis window: velocity
+    (m/s/sqrt(Hz)) for the moving modes, force (N/sqrt(Hz)) for isometric ones."""
+    k0 = int(round(t.window[0] * t.sample_rate_hz))
+    k1 = int(round(t.window[1] * t.sample_rate_hz))
+    if t.mode == "isometric":
+        sig = predicted_signals(t, pred)
+        res = np.nan_to_num(t.force_N[k0:k1] - sig["force_N"][k0:k1])
+        unit = "N/sqrt(Hz)"
+    else:
+        sig = predicted_signals(t, pred)
+        res = t.velocity_m_per_s[k0:k1] - sig["velocity_m_per_s"][k0:k1]
+        unit = "m/s/sqrt(Hz)"
+    f, a = F.residual_spectrum(res, t.sample_rate_hz)
+    return f, a, unit
+
+
+def _mc_predictions(fitres: FitResult, n_draws: int, seed: int = 0) -> list[dict[int, Prediction]]:
+    """Predictions at parameter sets drawn from the fit's covariance (normalised coords)."""
+    prob = fitres.problem
+    if n_draws <= 0 or fitres.jac.size == 0:
+        return []
+    J = fitres.jac
+    r = fitres.residual
+    s2 = float(r @ r) / max(r.size - J.shape[1], 1)
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    keep = s > s[0] * 1e-8
+    rng = np.random.default_rng(seed)
+    specs = []
+    for _ in range(n_draws):
+        w = rng.standard_normal(int(keep.sum())) * math.sqrt(s2) / s[keep]
+        dz = Vt[keep].T @ w
+        specs.append(prob.spec_at(np.clip(fitres.z + dz, 0.0, 1.0)))
+    return prob.predictor.predict_many(specs)
+
+
+def compare(trials: Sequence[LabTrial], fitres: FitResult, extended: FitResult | None = None,
+            n_draws: int = 4) -> tuple[list[Discrepancy], dict[str, TrialFeatures], dict[str, TrialFeatures]]:
+    """Per trial and feature: data vs base model (and extended model) with SDs."""
+    pr = fitres.problem.predictor
+    preds = fitres.predictions if fitres.predictions else pr.predict(fitres.spec)
+    if len(preds) < len(pr.conditions):
+        preds = pr.predict(fitres.spec)
+    ext_preds = None
+    if extended is not None:
+        ext_preds = extended.predictions if len(extended.predictions) == len(pr.conditions) \
+            else pr.predict(extended.spec)
+    draws = _mc_predictions(fitres, n_draws)
+    out: list[Discrepancy] = []
+    data_f: dict[str, TrialFeatures] = {}
+    model_f: dict[str, TrialFeatures] = {}
+    for i, t in enumerate(trials):
+        c = pr.trial_condition[i]
+        df = trial_features(t)
+        mf = model_features(t, preds[c])
+        ef = model_features(t, ext_preds[c]) if ext_preds is not None else None
+        init = None if mf.oscillation is None else (mf.oscillation.frequency_hz, mf.oscillation.damping_ratio)
+        mc = [model_features(t, d[c], init) for d in draws]
+        data_f[t.name] = df
+        model_f[t.name] = mf
+        for name, dv in df.values.items():
+            mv = mf.values.get(name, float("nan"))
+            spread = [m.values.get(name, float("nan")) for m in mc]
+            spread = [x for x in spread if math.isfinite(x)]
+            msd = float(np.std(spread, ddof=1)) if len(spread) >= 2 else float("nan")
+            msd = math.sqrt(np.nansum([msd ** 2, mf.sds.get(name, 0.0) ** 2]))
+            out.append(Discrepancy(t.name, name, dv, mv, FEATURE_UNITS[name], df.sds.get(name, float("nan")),
+                                   msd, None if ef is None else ef.values.get(name, float("nan"))))
+    return out, data_f, model_f
+
+
+def _fmt(x: float, unit: str) -> str:
+    if not math.isfinite(x):
+        return "n/a"
+    if unit == "m/s":
+        return f"{x * 1e3:.1f} mm/s"
+    if unit == "s":
+        return f"{x * 1e3:.1f} ms"
+    if unit == "Hz":
+        return f"{x:.1f} Hz"
+    if unit == "N":
+        return f"{x:.2f} N"
+    return f"{x:.3f}"
+
+
+def findings(trials: Sequence[LabTrial], discrepancies: Sequence[Discrepancy], data_f, model_f,
+             z_limit: float = 3.0, max_items: int = 12) -> list[str]:
+    """Findings in words and numbers, most significant first."""
+    by_name = {t.name: t for t in trials}
+    lines = []
+    # the eigenoscillation story first: decay of the model's oscillation vs the data's
+    for t in trials:
+        if t.mode == "isometric":
+            continue
+        d, m = data_f.get(t.name), model_f.get(t.name)
+        if d is None or m is None or m.oscillation is None:
+            continue
+        mo, do = m.oscillation, d.oscillation
+        if mo.detected and (do is None or not do.detected):
+            amp = "n/a" if do is None else f"{do.amplitude * 1e3:.2f} mm/s"
+            lines.append((99.0, f"{t.label}: the model's {mo.frequency_hz:.1f} Hz eigenoscillation "
+                                f"(amplitude {mo.amplitude * 1e3:.1f} mm/s, zeta = {mo.damping_ratio:.2f}) is "
+                                f"not in the data (fitted amplitude {amp}, not significant)"))
+        elif mo.detected and do.detected:
+            s = math.hypot(do.damping_ratio_sd, mo.damping_ratio_sd)
+            zz = abs(mo.damping_ratio - do.damping_ratio) / s if s > 0 else 0.0
+            if zz > z_limit:
+                lines.append((zz, f"{t.label}: the model's {mo.frequency_hz:.1f} Hz oscillation decays with "
+                                  f"zeta = {mo.damping_ratio:.2f}, the data's ({do.frequency_hz:.1f} Hz) with "
+                                  f"zeta = {do.damping_ratio:.2f} ± {do.damping_ratio_sd:.2f}"))
+    for dsc in discrepancies:
+        if dsc.feature in ("damping_ratio",):
+            continue
+        zz = dsc.z
+        if math.isfinite(zz) and abs(zz) > z_limit:
+            t = by_name[dsc.trial]
+            lines.append((abs(zz), f"{t.label}: {dsc.feature.replace('_', ' ')} model {_fmt(dsc.model, dsc.unit)}"
+                                   f" vs data {_fmt(dsc.data, dsc.unit)} ± {_fmt(dsc.data_sd, dsc.unit)}"
+                                   f" ({zz:+.0f} SD)"))
+    lines.sort(key=lambda x: -x[0])
+    return [s for _, s in lines[:max_items]]

@@ -1,0 +1,302 @@
+"""The lab's report: Markdown with PNG figures (matplotlib, Agg backend).
+
+Figures, as the paper shows them:
+- ``velocity_time.png``: concentric velocity against time since lift-off, one panel per
+  load, data / base model / extended model (Figs. 6 and 11);
+- ``force_velocity.png``: quick release, MTC force against velocity after release
+  (data: m (g + a) from the smoothed encoder; models: their MTC force) (Fig. 5);
+- ``isometric_force.png``: isometric force against time per length (Fig. 7);
+- ``residual_spectra.png``: amplitude spectra of data - model, base and extended;
+- ``ranking.png``: the candidates' scores; ``gain.png``: held-out RMSE per trial.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from . import diagnose as D
+from .data import LabTrial
+
+__all__ = ["write_report"]
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _grid(n: int) -> tuple[int, int]:
+    cols = min(3, max(1, n))
+    return int(math.ceil(n / cols)), cols
+
+
+def _preds(predictor, fitres):
+    if fitres is None:
+        return None
+    if fitres.predictions and len(fitres.predictions) == len(predictor.conditions):
+        return fitres.predictions
+    return predictor.predict(fitres.spec)
+
+
+def _velocity_figure(path, trials, pr, pb, pe, ext_name):
+    plt = _plt()
+    sel = [i for i, t in enumerate(trials) if t.mode == "concentric"]
+    seen, idx = set(), []
+    for i in sel:  # one panel per load (the first repetition)
+        if trials[i].load_kg not in seen:
+            seen.add(trials[i].load_kg)
+            idx.append(i)
+    if not idx:
+        return False
+    rows, cols = _grid(len(idx))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.9 * rows), squeeze=False)
+    for ax, i in zip(axes.flat, idx):
+        t = trials[i]
+        lo = D.F.lift_off_time(t.time_s, t.position_m)
+        t0 = lo if lo is not None else t.stim_on_s
+        m = (t.time_s >= t0 - 0.01) & (t.time_s <= t.window[1])
+        ax.plot((t.time_s[m] - t0) * 1e3, t.velocity_m_per_s[m] * 1e3, "k.", ms=2, label="data")
+        c = pr.trial_condition[i]
+        for preds, style, lab in ((pb, "--", "base"), (pe, "-", ext_name)):
+            if preds is None:
+                continue
+            p = preds[c]
+            if not p.ok:
+                continue
+            lm = D.F.lift_off_time(p.time_s, p.height_m)
+            tm = lm if lm is not None else t.stim_on_s
+            mm = (p.time_s >= tm - 0.01) & (p.time_s <= t.window[1])
+            ax.plot((p.time_s[mm] - tm) * 1e3, p.velocity_m_per_s[mm] * 1e3, style, lw=1.2, label=lab)
+        ax.set_title(f"concentric {t.load_kg * 1e3:.0f} g", fontsize=9)
+        ax.set_xlabel("time since lift-off (ms)")
+        ax.set_ylabel("velocity (mm/s)")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(idx):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _fv_figure(path, trials, pr, pb, pe, ext_name, g=9.81):
+    plt = _plt()
+    idx = [i for i, t in enumerate(trials) if t.mode == "quick_release"]
+    if not idx:
+        return False
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    seen = set()
+    for i in idx:
+        t = trials[i]
+        if t.load_kg in seen:
+            continue
+        seen.add(t.load_kg)
+        k0 = int(round((t.release_s + 0.01) * t.sample_rate_hz))  # m(g+a) is valid from ~10 ms on
+        k1 = int(round(t.window[1] * t.sample_rate_hz))
+        f_data = t.load_kg * (g + t.acceleration_m_per_s2[k0:k1])
+        line, = ax.plot(t.velocity_m_per_s[k0:k1], f_data, ".", ms=2, label=f"data {t.load_kg * 1e3:.0f} g")
+        c = pr.trial_condition[i]
+        ka = int(round(t.release_s * t.sample_rate_hz))
+        for preds, style in ((pb, "--"), (pe, "-")):
+            if preds is None or not preds[c].ok:
+                continue
+            p = preds[c]
+            ax.plot(p.velocity_m_per_s[ka:k1], p.force_N[ka:k1], style, color=line.get_color(), lw=1)
+    ax.set_xlabel("MTC shortening velocity (m/s)")
+    ax.set_ylabel("MTC force (N)")
+    ax.set_title(f"quick release: data (dots), base (dashed), {ext_name or 'no extension'} (solid)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _iso_figure(path, trials, pr, pb, pe, ext_name):
+    plt = _plt()
+    idx = [i for i, t in enumerate(trials) if t.mode == "isometric"]
+    if not idx:
+        return False
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    seen = set()
+    for i in idx:
+        t = trials[i]
+        if t.length_m in seen:
+            continue
+        seen.add(t.length_m)
+        line, = ax.plot(t.time_s, t.force_N, lw=0.6, alpha=0.7, label=f"{t.length_m * 1e3:.1f} mm")
+        c = pr.trial_condition[i]
+        for preds, style in ((pb, "--"), (pe, "-")):
+            if preds is None or not preds[c].ok:
+                continue
+            p = preds[c]
+            ax.plot(p.time_s, p.force_N, style, color=line.get_color(), lw=1)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("force (N)")
+    ax.set_title(f"isometric: data (thin), base (dashed), {ext_name or 'no extension'} (solid)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _spectra_figure(path, trials, pr, pb, pe, ext_name):
+    plt = _plt()
+    idx = [i for i, t in enumerate(trials) if t.mode != "isometric"]
+    if not idx:
+        return False
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for ax, preds, title in ((axes[0], pb, "base model"), (axes[1], pe, ext_name or "no extension")):
+        if preds is None:
+            ax.axis("off")
+            continue
+        for i in idx:
+            t = trials[i]
+            p = preds[pr.trial_condition[i]]
+            if not p.ok:
+                continue
+            f, a, _ = D.residual_spectrum(t, p)
+            ax.semilogy(f, a * 1e3, lw=0.8, label=t.label)
+        ax.set_xlim(0, 60)
+        ax.set_xlabel("frequency (Hz)")
+        ax.set_title(f"velocity residual, {title}", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("ASD (mm/s/sqrt(Hz))")
+    axes[0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _ranking_figure(path, result):
+    plt = _plt()
+    names = [r["cause"] for r in result["ranking"]]
+    scores = [r["score"] if r["score"] is not None else np.nan for r in result["ranking"]]
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    colors = ["tab:green" if n == result["cause"] else "tab:gray" for n in names]
+    ax.barh(range(len(names)), scores, color=colors)
+    ax.set_yticks(range(len(names)), names, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xscale("log")
+    ax.set_xlabel("score: held-out cost per residual + penalty (lower is better)")
+    ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _gain_figure(path, result):
+    gain = result.get("gain")
+    if not gain or not gain.get("per_trial"):
+        return False
+    plt = _plt()
+    names = list(gain["per_trial"])
+    b = [gain["per_trial"][n]["base"] for n in names]
+    e = [gain["per_trial"][n]["extended"] for n in names]
+    units = [gain["per_trial"][n]["unit"] for n in names]
+    scale = [1e3 if u == "m/s" else 1.0 for u in units]
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    x = np.arange(len(names))
+    ax.bar(x - 0.2, np.array(b) * scale, 0.4, label="base")
+    ax.bar(x + 0.2, np.array(e) * scale, 0.4, label=result["cause"])
+    ax.set_xticks(x, names, rotation=60, ha="right", fontsize=7)
+    ax.set_yscale("log")
+    ax.set_ylabel("held-out RMSE (mm/s or N)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _fmt(v, digits=4):
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def write_report(report_dir, result: dict, trials: Sequence[LabTrial], predictor, base_fit, ext_fit,
+                 ranking, data_f) -> Path:
+    """Write REPORT_DIR/report.md and its figures; returns the Markdown path."""
+    out = Path(report_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pb = _preds(predictor, base_fit)
+    pe = _preds(predictor, ext_fit)
+    ext_name = result["cause"] if result["cause"] != "none" else None
+    figs = {}
+    for name, fn in (("velocity_time.png", _velocity_figure), ("force_velocity.png", _fv_figure),
+                     ("isometric_force.png", _iso_figure), ("residual_spectra.png", _spectra_figure)):
+        if fn(out / name, trials, predictor, pb, pe, ext_name):
+            figs[name] = True
+    if _ranking_figure(out / "ranking.png", result):
+        figs["ranking.png"] = True
+    if _gain_figure(out / "gain.png", result):
+        figs["gain.png"] = True
+    L = [f"# Model lab report: {result['dataset']}", ""]
+    L.append(f"**Cause: `{result['cause']}`** (best scored: `{result['best_scored']}`, margin to the "
+             f"runner-up {_fmt(result['margin'])}, better in {_fmt(result['margin_groups_fraction'], 2)} of "
+             f"the held-out groups). {len(trials)} trials; parameter file `{result['parameter_file']}`; "
+             f"{result['timing']['seconds']} s, {result['timing']['simulations']} simulations.")
+    L.append("")
+    for n in result["notes"]:
+        L.append(f"- {n}")
+    for w in result["warnings"]:
+        L.append(f"- warning: {w}")
+    L += ["", "## What the base model gets wrong", ""]
+    L += [f"- {s}" for s in result["findings"]] or ["- nothing beyond the noise"]
+    L += ["", "## Ranking (score: held-out cost per residual + penalty; lower is better)", "",
+          "| cause | score | stage | held-out cost/N | in-sample cost/N | own parameters |",
+          "|---|---|---|---|---|---|"]
+    for r in result["ranking"]:
+        pars = ", ".join(f"{k} = {_fmt(v)}" for k, v in r["parameters"].items())
+        L.append(f"| {r['cause']} | {_fmt(r['score'])} | {r['stage']} | {_fmt(r['held_out_cost_per_sample'])} | "
+                 f"{_fmt(r['in_sample_cost_per_sample'])} | {pars} |")
+    g = result.get("gain")
+    L += ["", "## Gain on held-out trials", ""]
+    if g:
+        L += ["| quantity | base | extended | noise |", "|---|---|---|---|",
+              f"| velocity RMSE (m/s) | {_fmt(g['velocity_rmse_base_m_per_s'])} | "
+              f"{_fmt(g['velocity_rmse_extended_m_per_s'])} | {_fmt(g['velocity_noise_m_per_s'])} |",
+              f"| force RMSE (N) | {_fmt(g['force_rmse_base_N'])} | {_fmt(g['force_rmse_extended_N'])} | "
+              f"{_fmt(g['force_noise_N'])} |"]
+        for name, fe in g["feature_errors"].items():
+            L.append(f"| mean abs error of {name} ({fe['unit']}) | {_fmt(fe['base'])} | {_fmt(fe['extended'])} | |")
+    else:
+        L.append("None: the base model explains the data within their noise (cause `none`).")
+    L += ["", "## Parameters of the final model", "", "| parameter | value | SD | unit | identifiable |",
+          "|---|---|---|---|---|"]
+    for k, v in result["parameters"].items():
+        L.append(f"| {k} | {_fmt(v['value'], 6)} | {_fmt(v['sd'], 2)} | {v['unit']} | "
+                 f"{'yes' if v['identifiable'] else 'no: ' + v.get('reason', '')} |")
+    L += ["", "## Figures", ""]
+    captions = {"velocity_time.png": "Concentric velocity vs time since lift-off (Figs. 6, 11)",
+                "force_velocity.png": "Quick release force-velocity (Fig. 5)",
+                "isometric_force.png": "Isometric force vs time (Fig. 7)",
+                "residual_spectra.png": "Residual spectra", "ranking.png": "Ranking",
+                "gain.png": "Held-out gain per trial"}
+    for name in figs:
+        L += [f"![{captions[name]}]({name})", f"*{captions[name]}*", ""]
+    disc = sorted((d for d in result["discrepancies"] if d["z"] is not None), key=lambda d: -abs(d["z"]))[:25]
+    L += ["## Largest feature discrepancies (data vs base model)", "",
+          "| trial | feature | data | base model | extended | unit | z |", "|---|---|---|---|---|---|---|"]
+    for d in disc:
+        L.append(f"| {d['trial']} | {d['feature']} | {_fmt(d['data'])} ± {_fmt(d['data_sd'], 2)} | "
+                 f"{_fmt(d['model'])} ± {_fmt(d['model_sd'], 2)} | {_fmt(d.get('model_extended'))} | {d['unit']} | "
+                 f"{_fmt(d['z'], 3)} |")
+    path = out / "report.md"
+    path.write_text("\n".join(L) + "\n")
+    return path
