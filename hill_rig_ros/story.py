@@ -41,7 +41,7 @@ def _acquire_offline(dataset: Path, params: str | None, seed: int) -> None:
 def _acquire_through_ros(dataset: Path, params: str | None, seed: int) -> bool:
     """Run the protocol through the rig node and the experiment client; False if ROS is unavailable."""
     try:
-        from .nodes.story import run_protocol_through_ros
+        from .nodes.experiment_client import run_protocol_through_ros
     except ImportError as exc:
         _say(f"ROS path unavailable ({exc}); simulating the protocol offline instead")
         return False
@@ -72,7 +72,9 @@ def run_story(out: Path, *, params: str | None = None, seed: int = 0, use_ros: b
     except ImportError as exc:
         _say(f"model lab unavailable ({exc})")
         return 1
-    result = analyze(dataset, params=params, json_path=out / "RESULT.json", report_dir=out / "report")
+    from .lab.identify import print_progress
+    result = analyze(dataset, params=params, json_path=out / "RESULT.json", report_dir=out / "report",
+                     progress=print_progress)
     _say(f"cause named: {result['cause']} (margin {result.get('margin')})")
     gain = result.get("gain")
     if gain:
