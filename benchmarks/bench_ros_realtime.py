@@ -70,7 +70,8 @@ def main() -> int:
     ap.add_argument("--short", action="store_true", help="10 s instead of 60 s")
     ap.add_argument("--seconds", type=float, default=None)
     ap.add_argument("--rt-priority", type=int, default=0,
-                    help="rig parameter rt_priority (SCHED_FIFO priority of the device loop)")
+                    help="rig parameter rt_priority (SCHED_FIFO priority of the device loop); "
+                    "the subscriber here then runs SCHED_FIFO one below it")
     opts = ap.parse_args()
     seconds = opts.seconds or (10.0 if opts.short else 60.0)
 
@@ -112,6 +113,13 @@ def main() -> int:
                              on_diag, c.qos("diagnostics"))
     ex = SingleThreadedExecutor()
     ex.add_node(node)
+    sub_prio = "normal"
+    if opts.rt_priority > 1:
+        try:  # the consumer is a real-time one too: spinning thread SCHED_FIFO
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.rt_priority - 1))
+            sub_prio = f"SCHED_FIFO {opts.rt_priority - 1}"
+        except (PermissionError, OSError) as exc:
+            sub_prio = f"normal ({exc})"
     t_launch = time.monotonic()
     try:
         while not (stamps["force"] and stamps["encoder"]):
@@ -138,7 +146,7 @@ def main() -> int:
         out = stop(rig)
 
     print(f"rig node in real time for {seconds:.0f} s (isometric: force + encoder at 1 kHz; "
-          f"subscriber in another process; rt_priority {opts.rt_priority}; discovery took "
+          f"subscriber in another process, {sub_prio}; rig rt_priority {opts.rt_priority}; discovery took "
           f"{t_disc:.2f} s; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     import json
 

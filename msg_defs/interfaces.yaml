@@ -255,8 +255,9 @@ nodes:
         fields:
           wrench.force.x: {unit: N, desc: "MTC tension m (g + a); NaN while invalid (load resting or held, smoother not warm)"}
     parameters:
-      input:   {type: string, default: encoder, values: [encoder, samples], read_only: true}
-      lag_samples: {type: integer, default: from OnlineSmoother, read_only: true}
+      input: {type: string, default: encoder, values: [encoder, samples], read_only: true, desc: "encoder = /rig/encoder (sensor data, a lost sample restarts the estimate); samples = /rig/samples (lossless batches with trial and phase per sample)"}
+      rig:   {type: string, default: /rig, read_only: true, desc: "fully qualified name of the rig node"}
+      lag_samples: {type: integer, default: from the smoother, read_only: true, desc: "stated lag: an estimate is for the input sample this many 1 ms samples back (set by the online smoother; published stamps are that sample's)"}
 
 # Keys of the rig/state JSON (format hill-rig-state/1).
 state_keys:
