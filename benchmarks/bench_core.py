@@ -254,7 +254,7 @@ def _print_variant(var, ref_wall, fresh, res_rows, n):
 
 
 def _print_verdict(rows, n):
-    print(f"\n  verdict (target: err <= {TARGET_ERR:g}, <= {TARGET_WALL_S} s for {n} trials on one core, "
+    print(f"\n  verdict (target: err <= {TARGET_ERR:g}, <= {TARGET_WALL_S} s for the 28 trials on one core, "
           f">= {TARGET_SPEEDUP:g}x LSODA at equal or better err; stretch >= {STRETCH_SPEEDUP:g}x).\n"
           f"  Times: min over repeats of wall time; cpu (process time) in brackets, which is what counts "
           f"when other\n  processes share the CPU (see the load average); flags use the smaller of the two.")
@@ -274,7 +274,7 @@ def _print_verdict(rows, n):
         flags = [f"time {'OK' if t28 <= TARGET_WALL_S else 'MISSED'}",
                  f"speed-up {'OK' if sp >= TARGET_SPEEDUP and better else 'MISSED'}",
                  f"stretch {'OK' if sp >= STRETCH_SPEEDUP and better else 'missed'}"]
-        extra = "" if n == 28 else f" (x{scale:.2f} -> {t28:.3f} s for 28)"
+        extra = "" if n == 28 else f" (scaled x{scale:.2f}: ~{t28:.3f} s for 28, an estimate)"
         print(f"  {var:32s} rtol {best['rtol']:.0e}: err {err:.1e}, {best['wall']:.3f} s ({best['cpu']:.3f} s cpu)"
               f"{extra}, {sp:.0f}x LSODA (LSODA err {max(lsoda['errs'][:2]) if lsoda else float('nan'):.1e}): "
               + ", ".join(flags))
