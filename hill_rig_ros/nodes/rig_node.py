@@ -663,6 +663,10 @@ class RigNode(Node):
 
     def state(self) -> dict:
         """The rig/state JSON object (format hill-rig-state/1)."""
+        with self._lock:
+            return self._state_locked()
+
+    def _state_locked(self) -> dict:
         rig = self._rig
         plan = self._plan if self._plan is not None else None
         rel = rig.release_time_s
