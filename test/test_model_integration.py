@@ -199,7 +199,7 @@ def test_quick_release_light_load_stays_above_support(cfg):
     assert r.height_m.min() >= -1e-12
 
 
-@pytest.mark.xfail(strict=True, reason=(
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "BUG integrate.py:227-228: the landing event needs g0 < 0, but a load that leaves its support "
     "(release, or re-lift after landing) starts FREE with g = x - x_support == 0 exactly; when the "
     "MTC force falls below m g within the first step the crossing 0 -> positive is never detected "
