@@ -39,6 +39,9 @@ ROS_E32 = 6.0 + math.sqrt(2.0)
 N = 4
 H_MIN = 1e-13        # s, below this a step is taken regardless of the error (never seen in practice)
 STIFF_H = 2e-6       # s, a DOPRI5 step this small signals stiffness -> Rosenbrock
+# s, first step after a change of STIM: at rest the step grows to several ms, and a full
+# 1 ms step across the onset of activation underestimates its own error about 6-fold
+STIM_STEP_H = 1e-4
 # Error scale per state (a, l_CE, x, v): sc_i = rtol (SCALE_i + |y_i|)
 SCALE = np.array([1e-2, 1e-4, 1e-4, 1e-3])
 

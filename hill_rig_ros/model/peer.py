@@ -56,7 +56,7 @@ ISO_ACTIVE_END_S = 1.09
 
 # ---------------------------------------------------------------------------- loading
 def find_peer_dir(explicit: str | os.PathLike | None = None) -> Path | None:
-    """The peer data directory: EXPLICIT, else $HILL_RIG_PEER_DIR, else ../shared/reference/.
+    """The peer data directory: EXPLICIT, else $HILL_RIG_PEER_DIR, else ../shared/reference/, else test/data/.
 
     The last is relative to the repository root (the directory holding ``hill_rig_ros/``),
     as in the project's brief. Returns None when no candidate holds the data.
@@ -68,6 +68,7 @@ def find_peer_dir(explicit: str | os.PathLike | None = None) -> Path | None:
         cands.append(Path(os.environ[PEER_DIR_ENV]))
     repo = Path(__file__).resolve().parents[2]
     cands.append(repo.parent / "shared" / "reference" / _PEER_NAME)
+    cands.append(repo / "test" / "data" / _PEER_NAME)  # redistributed copy (BSD licence beside it)
     for c in cands:
         if (c / "concentric").is_dir() and (c / "isometric").is_dir() and (c / "quickrelease").is_dir():
             return c

@@ -13,7 +13,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from . import elements as el
-from .integrate import advance
+from .integrate import STIM_STEP_H, advance
 from .mechanics import (
     LOPT, P_CLAMPED, P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin,
     mtc_length, pack,
@@ -168,6 +168,7 @@ class Rig:
         self.y = self._y0.copy()
         self.k = 0
         self._h = 1e-4
+        self._last_stim = 0.0
         self.lifted_off = False
         self.lift_off_time_s: float | None = None
         self.release_time_s: float | None = None
@@ -184,6 +185,9 @@ class Rig:
     def step(self, stim: float) -> Sample:
         """Advance one 1 ms sample with STIM (0..1) applied over it; returns the new sample."""
         s = check_stim(stim)
+        if s != self._last_stim:
+            self._h = math.copysign(min(abs(self._h), STIM_STEP_H), self._h)
+            self._last_stim = s
         t0 = self.k * DT_S
         self._phase, self._h = advance(self.y, t0, t0 + DT_S, s, self._phase, self.P, self.flags,
                                        self._h, self.rtol, self.stats)

@@ -17,7 +17,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ._jit import jit
-from .integrate import advance
+from .integrate import STIM_STEP_H, advance
 from .mechanics import (
     P_CLAMPED, P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin, rhs,
 )
@@ -129,6 +129,8 @@ def _run(y, phase, P, flags, stim, release_k, rtol, out, phase_out, stats):
         phase_out[k] = phase
         if k == n - 1:
             break
+        if k > 0 and stim[k] != stim[k - 1]:
+            h = math.copysign(min(abs(h), STIM_STEP_H), h)  # see integrate.STIM_STEP_H
         phase, h = advance(y, k * 1e-3, (k + 1) * 1e-3, stim[k], phase, P, flags, h, rtol, stats)
         if not math.isnan(stats[4]) and math.isnan(lift_off):
             lift_off = stats[4]
