@@ -129,15 +129,18 @@ def _independent_lift_off(cfg, load):
     def lift(t, y):
         return F_see(y[0]) - load * cfg.rig.g_m_per_s2
     lift.terminal, lift.direction = True, 1
-    sol = solve_ivp(rhs, (0.0, 0.5), [l_init], method="DOP853", rtol=1e-12, atol=1e-16, events=lift)
-    return float(sol.t_events[0][0]), F_see
+    sol = solve_ivp(rhs, (0.0, 0.5), [l_init], method="DOP853", rtol=1e-12, atol=1e-16, events=lift,
+                    dense_output=True)
+    return float(sol.t_events[0][0]), lambda t: F_see(float(sol.sol(t)[0]))
 
 
 @pytest.mark.parametrize("load", [0.1, 1.8])
 def test_lift_off_located_at_force_equal_weight(cfg, load):
-    t_ref, F_see = _independent_lift_off(cfg, load)
+    t_ref, force_at = _independent_lift_off(cfg, load)
     r = simulate_trial(cfg, Mode.CONCENTRIC, TrialPlan(0.0, 0.3, None, 0.3), load_kg=load)
-    assert r.lift_off_time_s == pytest.approx(t_ref, abs=1e-7)
+    assert r.lift_off_time_s == pytest.approx(t_ref, abs=2e-9)   # measured 1.5e-10 s
+    # the independent solution's SEE force at the located time is the weight (dF/dt ~ 1e2 N/s)
+    assert force_at(r.lift_off_time_s) == pytest.approx(load * cfg.rig.g_m_per_s2, abs=1e-6)
     # the paper: lift-off at q ~ 0.5 (100 g) and ~ 0.99 (1800 g), i.e. not on a sample tick
     k = int(math.floor(r.lift_off_time_s / 1e-3))
     assert r.phase[k] is Phase.RESTING and r.phase[k + 1] is Phase.FREE
