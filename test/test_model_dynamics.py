@@ -281,3 +281,35 @@ def test_load_obeys_newtons_law_and_kinematics(cfg, variant, load):
     assert np.max(np.abs(load * h_ddot[ok] - f[ok])) < 2e-3 * max(1.0, load * g)
     assert np.max(np.abs(d5(r.l_m_m)[ok] - r.v_m_m_per_s[ok])) < 1e-5
     assert np.max(np.abs(r.height_m - (r.l_m_m[0] - r.l_m_m))) < 1e-12
+
+
+# ------------------------------------------------------------------ isometric clamp with transducer compliance
+
+@pytest.mark.parametrize("variant", list(Variant))
+def test_isometric_transducer_compliance_constraint(cfg, variant):
+    """Isometric mode: the transducer (0.5 um/N, Sect. 2.1.1) is in series, so the path length
+    is l_m + c F_SEE (mechanics docstring: the serial damper force is left out of it); dl_m/dt is
+    the time derivative of the recorded l_m; an ideal clamp (c = 0) keeps l_m fixed."""
+    c = cfg.instruments.transducer_compliance_m_per_N
+    assert c == pytest.approx(0.5e-6)
+    plan = TrialPlan(0.05, 0.25, None, 0.4)
+    r = simulate_trial(cfg, Mode.ISOMETRIC, plan, variant=variant)
+    pap = Paper(cfg.muscle)
+    F_see = pap.F_see(r.l_m_m - r.l_ce_m)
+    assert np.max(np.abs(r.l_m_m + c * F_see - r.length_m)) < 1e-12
+    assert r.l_m_m.min() < r.length_m - 10e-6       # ~14 um shorter under ~28 N
+    ok = smooth_mask(r)
+    if variant in (Variant.NONE, Variant.EXTERNAL_DAMPING):
+        # after switching off, the undamped CE runs onto the eccentric branch and its linear
+        # continuation (Sect. 2.2.3), whose slope steps make l_m'' jump: differences are only
+        # checked while stimulated
+        ok &= r.time_s < plan.stim_on_s + plan.stim_duration_s
+    assert ok.sum() > 0.5 * ok.size
+    assert np.max(np.abs(d5(r.l_m_m)[ok] - r.v_m_m_per_s[ok])) < 1e-7
+    ideal = simulate_trial(dataclasses.replace(cfg, instruments=dataclasses.replace(
+        cfg.instruments, transducer_compliance_m_per_N=0.0)), Mode.ISOMETRIC, plan, variant=variant)
+    assert np.all(ideal.l_m_m == ideal.length_m) and np.all(ideal.v_m_m_per_s == 0.0)
+    # a compliant clamp lets the MTC shorten a little: less force, by about k_SEE c F / (1 + k_SEE c)
+    k = int(np.argmax(ideal.f_mtc_N))
+    assert r.f_mtc_N[k] < ideal.f_mtc_N[k]
+    assert ideal.f_mtc_N[k] - r.f_mtc_N[k] < 0.02 * ideal.f_mtc_N[k]
