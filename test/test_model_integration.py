@@ -331,3 +331,14 @@ def test_concentric_hold_and_release(cfg):
         assert s.height_m == h and s.phase is Phase.HELD
     rig.release()                                 # above its support: free again
     assert rig.phase is Phase.FREE
+
+
+def test_release_of_plan_applies_in_quick_release_only(cfg):
+    with_release = TrialPlan(0.0, 0.2, 0.1, 0.2)
+    without = TrialPlan(0.0, 0.2, None, 0.2)
+    a = simulate_trial(cfg, Mode.CONCENTRIC, with_release, load_kg=0.2)
+    b = simulate_trial(cfg, Mode.CONCENTRIC, without, load_kg=0.2)
+    assert a.release_time_s is None and np.array_equal(a.height_m, b.height_m)
+    held = simulate_trial(cfg, Mode.QUICK_RELEASE, without, load_kg=0.2)   # never released
+    assert held.release_time_s is None and held.lift_off_time_s is None
+    assert all(p is Phase.HELD for p in held.phase) and np.all(held.height_m == 0.0)
