@@ -64,10 +64,6 @@ def test_trial_plan_rejects_bad_stim_level(level):
         TrialPlan(0.0, 1.0, None, 1.2, stim_level=level)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "trial.py:58 TrialPlan.__post_init__ validates stim_level with rig.check_stim, whose message "
-    "names 'stim' ('stim = 1.5 is out of range; allowed: 0 <= stim <= 1'), not the parameter the "
-    "caller passed (stim_level)."))
 def test_trial_plan_stim_level_error_names_stim_level():
     with pytest.raises(ValueError, match=r"^stim_level = 1\.5 is out of range; allowed: 0 <= stim_level <= 1"):
         TrialPlan(0.0, 1.0, None, 1.2, stim_level=1.5)
@@ -239,10 +235,6 @@ def test_relation_between_values_checked(tmp_path, table2_text):
     assert msg.startswith(f"{p}: muscle.dU_SEE_nll / muscle.dU_SEE_l = 0.365 (nu_SEE) is out of range")
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason=(
-    "parameters.py:380-413 _protocol (called from load_config) does not check that 'protocol' is a mapping: "
-    "'protocol: 5' raises TypeError (argument of type 'int' is not iterable) and 'protocol: [1, 2]' "
-    "TypeError (sequence item 0: expected str instance), not ConfigError."))
 @pytest.mark.parametrize("value", ["5", "[1, 2]"])
 def test_protocol_section_not_a_mapping(tmp_path, table2_text, value):
     text = table2_text.split("\nprotocol:")[0] + f"\nprotocol: {value}\n"
@@ -251,10 +243,6 @@ def test_protocol_section_not_a_mapping(tmp_path, table2_text, value):
         load_config(p)
 
 
-@pytest.mark.xfail(strict=True, raises=pytest.fail.Exception, reason=(
-    "parameters.py:399-412 _protocol copies protocol.<mode>.stim_on_s / stim_duration_s / duration_s / release_s "
-    "into ModePlanDefaults without range checks: a negative or non-finite time loads silently and "
-    "fails only later in TrialPlan.default, without the file or key."))
 @pytest.mark.parametrize("value", ["-5", ".nan"])
 def test_protocol_times_validated_at_load(tmp_path, table2_text, value):
     text = table2_text.replace("isometric: {stim_on_s: 0.1", f"isometric: {{stim_on_s: {value}")

@@ -202,11 +202,6 @@ def test_quick_release_light_load_stays_above_support(cfg):
     assert r.height_m.min() >= -1e-12
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "BUG integrate.py:227-228: the landing event needs g0 < 0, but a load that leaves its support "
-    "(release, or re-lift after landing) starts FREE with g = x - x_support == 0 exactly; when the "
-    "MTC force falls below m g within the first step the crossing 0 -> positive is never detected "
-    "and the load sinks through its support (measured: height -4.1 mm)."))
 def test_released_load_with_falling_force_lands_on_support(cfg):
     # hold 100 ms of stimulation, release at 150 ms while the force decays through m g + 10 mN
     held = simulate_trial(cfg, Mode.QUICK_RELEASE, TrialPlan(0.0, 0.1, None, 0.16), load_kg=1.0)

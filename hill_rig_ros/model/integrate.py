@@ -171,7 +171,7 @@ def _event_value(y, phase, P, flags):
     if phase == P_RESTING:
         return lift_off_margin(y, P, flags)
     if phase == P_FREE:
-        return y[2] - P[X_SUPPORT]   # >= 0: the load is back on its support
+        return y[2] - P[X_SUPPORT]   # > 0: the load would be below its support
     return -1.0
 
 
@@ -226,16 +226,16 @@ def advance(y, t0, t1, stim, phase, P, flags, h, rtol, stats):
             stats[1] += 1
             t_new = t1 if last else t + h
             g1 = _event_value(y1, phase, P, flags)
-            # lift-off: margin crosses from <= 0 to > 0; landing: x crosses back to the support
-            crossed = (phase == P_RESTING and g0 <= 0.0 and g1 > 0.0) or \
-                      (phase == P_FREE and g0 < 0.0 and g1 >= 0.0)
+            # lift-off: margin crosses from <= 0 to > 0; landing: x crosses past the support
+            # (a load that has just left its support starts FREE with g0 = 0 exactly)
+            crossed = (phase == P_RESTING or phase == P_FREE) and g0 <= 0.0 and g1 > 0.0
             if crossed:
                 lo, hi = 0.0, 1.0
                 for _ in range(60):
                     mid = 0.5 * (lo + hi)
                     _hermite(y, f0, y1, f1, h, mid, ye)
                     gm = _event_value(ye, phase, P, flags)
-                    if (phase == P_RESTING and gm > 0.0) or (phase == P_FREE and gm >= 0.0):
+                    if gm > 0.0:
                         hi = mid
                     else:
                         lo = mid

@@ -380,6 +380,8 @@ def _section(data: Mapping[str, Any], cls: type, name: str, src: str, *, require
 def _protocol(raw: Any, src: str) -> ProtocolDefaults:
     if raw is None:
         return ProtocolDefaults()
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{src}: section 'protocol' must be a mapping, got {type(raw).__name__}")
     base = ProtocolDefaults()
     kw: dict[str, Any] = {}
     for key in ("isometric_lengths_rel", "loads_kg"):
@@ -409,6 +411,18 @@ def _protocol(raw: Any, src: str) -> ProtocolDefaults:
             unknown = sorted(set(d) - {"stim_on_s", "stim_duration_s", "duration_s", "release_s"})
             if unknown:
                 raise ConfigError(f"{src}: unknown key(s) protocol.{mode.value}.{', '.join(unknown)}")
+            for key, v in vals.items():
+                if v is None and key != "release_s":
+                    raise ConfigError(f"{src}: protocol.{mode.value}.{key} is missing; allowed: finite {key} >= 0 (s)")
+                if v is not None and (not math.isfinite(v) or v < 0.0):
+                    raise ConfigError(f"{src}: protocol.{mode.value}.{key} = {d.get(key)!r} is out of range; "
+                                      f"allowed: finite {key} >= 0 (s)")
+            if vals["duration_s"] < 0.001:
+                raise ConfigError(f"{src}: protocol.{mode.value}.duration_s = {d.get('duration_s')!r} is out of "
+                                  "range; allowed: duration_s >= 0.001 (s)")
+            if vals["release_s"] is not None and not vals["release_s"] < vals["duration_s"]:
+                raise ConfigError(f"{src}: protocol.{mode.value}.release_s = {d.get('release_s')!r} is out of "
+                                  f"range; allowed: 0 <= release_s < duration_s = {vals['duration_s']:g} (s)")
             kw[mode.value] = ModePlanDefaults(**vals)
     unknown = sorted(set(raw) - {f.name for f in dataclasses.fields(ProtocolDefaults)})
     if unknown:

@@ -22,7 +22,7 @@ from .mechanics import (
     P_CLAMPED, P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin, rhs,
 )
 from .parameters import Config, Extensions, Mode, ProtocolDefaults, Variant
-from .rig import DT_S, DEFAULT_RTOL, Rig, check_stim
+from .rig import DT_S, DEFAULT_RTOL, Rig
 
 __all__ = ["TrialPlan", "TrialResult", "simulate_trial", "simulate_trial_scipy"]
 
@@ -55,7 +55,9 @@ class TrialPlan:
                     0 <= v < self.duration_s):
                 raise ValueError(f"release_s = {v!r} is out of range; allowed: 0 <= release_s < duration_s "
                                  f"= {self.duration_s:g} (s)")
-        check_stim(self.stim_level)
+        v = self.stim_level
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 <= v <= 1:
+            raise ValueError(f"stim_level = {v!r} is out of range; allowed: 0 <= stim_level <= 1")
 
     @classmethod
     def default(cls, mode, protocol: ProtocolDefaults | None = None) -> "TrialPlan":
