@@ -209,6 +209,32 @@ def test_released_load_with_falling_force_lands_on_support(cfg):
     r = simulate_trial(cfg, Mode.QUICK_RELEASE, TrialPlan(0.0, 0.1, 0.15, 0.3), load_kg=load)
     assert r.phase[150] is Phase.FREE            # released with F > m g, as planned
     assert r.height_m.min() >= -1e-12
+    assert r.phase[-1] is Phase.RESTING and r.height_m[-1] == 0.0   # back on its support
+
+
+@pytest.mark.xfail(strict=True, raises=RuntimeError, reason=(
+    "BUG trial.py:219-249 simulate_trial_scipy: a load released at its support with F > m g but "
+    "falling starts FREE at x = x_support; solve_ivp reports the landing event (direction +1) at the "
+    "start time, the loop sets RESTING, finds the margin > 0, sets FREE again and calls solve_ivp "
+    "from the same t forever (no progress; the reference solver hangs)."))
+def test_reference_solver_handles_release_with_falling_force(cfg, monkeypatch):
+    import hill_rig_ros.model.trial as trial_mod
+    calls = [0]
+    real = trial_mod.solve_ivp
+
+    def counted(*args, **kwargs):   # a 0.2 s trial needs ~200 calls plus a few per event
+        calls[0] += 1
+        if calls[0] > 2000:
+            raise RuntimeError("simulate_trial_scipy makes no progress")
+        return real(*args, **kwargs)
+    monkeypatch.setattr(trial_mod, "solve_ivp", counted)
+    held = simulate_trial(cfg, Mode.QUICK_RELEASE, TrialPlan(0.0, 0.1, None, 0.16), load_kg=1.0)
+    load = (held.f_mtc_N[150] - 0.01) / cfg.rig.g_m_per_s2
+    plan = TrialPlan(0.0, 0.1, 0.15, 0.2)
+    ref = simulate_trial_scipy(cfg, Mode.QUICK_RELEASE, plan, load_kg=load, rtol=1e-8)
+    fast = simulate_trial(cfg, Mode.QUICK_RELEASE, plan, load_kg=load)
+    assert ref.height_m.min() >= -1e-12
+    assert scaled_error(fast, ref) < 1e-5
 
 
 # ------------------------------------------------------------------ quick-release timing
