@@ -212,11 +212,6 @@ def test_released_load_with_falling_force_lands_on_support(cfg):
     assert r.phase[-1] is Phase.RESTING and r.height_m[-1] == 0.0   # back on its support
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError, reason=(
-    "BUG trial.py:219-249 simulate_trial_scipy: a load released at its support with F > m g but "
-    "falling starts FREE at x = x_support; solve_ivp reports the landing event (direction +1) at the "
-    "start time, the loop sets RESTING, finds the margin > 0, sets FREE again and calls solve_ivp "
-    "from the same t forever (no progress; the reference solver hangs)."))
 def test_reference_solver_handles_release_with_falling_force(cfg, monkeypatch):
     import hill_rig_ros.model.trial as trial_mod
     calls = [0]

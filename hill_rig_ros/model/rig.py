@@ -49,12 +49,16 @@ def length_range_m(config: Config) -> tuple[float, float]:
     return m.l_SEE0_m + 0.4 * m.l_CE_opt_m, m.l_SEE0_m + 1.9 * m.l_CE_opt_m
 
 
+def _is_real(x) -> bool:
+    """A real number (int, float, numpy scalar), not a bool or a string."""
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+
 def check_stim(stim) -> float:
     """STIM must be a finite number in [0, 1] (Eq. 1)."""
-    try:
-        s = float(stim)
-    except (TypeError, ValueError):
-        raise ValueError(f"stim = {stim!r} is not a number; allowed: 0 <= stim <= 1") from None
+    if not _is_real(stim):
+        raise ValueError(f"stim = {stim!r} is not a number; allowed: 0 <= stim <= 1")
+    s = float(stim)
     if not math.isfinite(s) or s < 0.0 or s > 1.0:
         raise ValueError(f"stim = {stim!r} is out of range; allowed: 0 <= stim <= 1")
     return s
@@ -69,10 +73,9 @@ def check_setup(config: Config, mode, load_kg, length_m, variant) -> tuple[Mode,
     else:
         if load_kg is None:
             raise ValueError(f"load_kg is required in {mode.value} mode; allowed: 0 < load_kg <= 100 (kg)")
-        try:
-            load = float(load_kg)
-        except (TypeError, ValueError):
-            raise ValueError(f"load_kg = {load_kg!r} is not a number; allowed: 0 < load_kg <= 100 (kg)") from None
+        if not _is_real(load_kg):
+            raise ValueError(f"load_kg = {load_kg!r} is not a number; allowed: 0 < load_kg <= 100 (kg)")
+        load = float(load_kg)
         if not math.isfinite(load) or load <= 0.0 or load > 100.0:
             raise ValueError(f"load_kg = {load_kg!r} is out of range; allowed: 0 < load_kg <= 100 (kg)")
     if length_m is None:
@@ -80,10 +83,7 @@ def check_setup(config: Config, mode, load_kg, length_m, variant) -> tuple[Mode,
                Mode.QUICK_RELEASE: config.protocol.quick_release_start_rel}[mode]
         length = rel * config.rig.l_m0_m
     else:
-        try:
-            length = float(length_m)
-        except (TypeError, ValueError):
-            length = float("nan")
+        length = float(length_m) if _is_real(length_m) else float("nan")
     lo, hi = length_range_m(config)
     if not math.isfinite(length) or not lo <= length <= hi:
         raise ValueError(f"length_m = {length_m!r} is out of the model's range; allowed: "

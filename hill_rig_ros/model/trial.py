@@ -228,7 +228,9 @@ def simulate_trial_scipy(config: Config, mode, plan: TrialPlan | None = None, *,
             ev_lift.terminal, ev_lift.direction = True, 1.0
 
             def ev_land(_t, yy, ph=ph):
-                return yy[2] - P[X_SUPPORT] if ph == P_FREE else -1.0
+                # 1 nm below the support: a load that has just left it starts at g = 0, where
+                # solve_ivp would report the crossing at its own start time over and over
+                return yy[2] - P[X_SUPPORT] - 1e-9 if ph == P_FREE else -1.0
             ev_land.terminal, ev_land.direction = True, 1.0
 
             events = [ev_lift, ev_land] if ph in (P_RESTING, P_FREE) else None
