@@ -176,6 +176,8 @@ class RigNode(Node):
         if reason:
             raise ValueError(reason)
         self._rig = setup.build(self.config)
+        self._rig.step(0.0)  # warm-up: compile / load the JIT kernels before the loop runs
+        self._rig.reset()
         self._setup = setup
         self._instr = InstrumentSet.from_parameters(self.config.instruments, self._rig.mode,
                                                     noise_seed_for(self._p("seed"), 0))
@@ -495,7 +497,8 @@ class RigNode(Node):
                 except Exception as exc:  # never die: abort the trial, keep ticking
                     self._loop_errors += 1
                     self.get_logger().error(f"device loop error at k_device "
-                                            f"{self._k_device}: {exc!r}; trial aborted, rig reset")
+                                            f"{self._k_device}: {exc!r}; trial aborted, rig reset",
+                                            throttle_duration_sec=1.0)
                     if self._status == "running":
                         self._finish_trial("aborted")
                     self._rig.reset()
