@@ -221,9 +221,9 @@ def test_1khz_stamps_strictly_increasing_without_gaps(ros):
 
 
 def test_isometric_force_matches_core_simulation_within_resolution(ros):
-    """Transducer force over ROS = the core's whole-trial simulation, within half an ADC
-    step without noise; with noise, identical to the instruments' vectorised path on
-    the core's trial with the trial's noise seed."""
+    """Transducer force over ROS (no amplifier noise) = the core's whole-trial simulation
+    within one ADC step: half a step of rounding plus the difference of two independent
+    adaptive integrations (1 ms stepper vs compiled trial loop, rtol 1e-7: ~1e-4 N)."""
     cfg = load_config()
     L = 1.03 * cfg.rig.l_m0_m
     plan = TrialPlan(stim_on_s=0.1, stim_duration_s=0.4, release_s=None, duration_s=0.6)
@@ -236,7 +236,8 @@ def test_isometric_force_matches_core_simulation_within_resolution(ros):
     tab, final = run_trial(ros, col)
     np.testing.assert_array_equal(tab["stim"], ref.stim)
     err = np.abs(tab["force_N"] - ref.f_mtc_N)
-    assert err.max() <= res / 2 * (1 + 1e-9), err.max()
+    assert err.max() <= res, err.max()
+    assert np.median(err) <= res / 2  # mostly just the rounding
     assert ref.f_mtc_N.max() > 20.0  # a real contraction, not a trivially flat record
     np.testing.assert_array_equal(tab["force_N"], tab["force_raw"] * res)
     assert np.all(tab["encoder_counts"] == 0)  # no reel in the isometric set-up
@@ -244,18 +245,29 @@ def test_isometric_force_matches_core_simulation_within_resolution(ros):
 
 
 def test_isometric_noisy_force_equals_vectorised_instruments(ros):
+    """With noise: the rig's per-sample readings (scalar path, reseeded per trial) are
+    exactly what the instruments' vectorised path gives for the trial's true forces and
+    its noise seed; the true forces follow the core's trial simulation."""
     cfg = load_config()
     plan = TrialPlan(stim_on_s=0.05, stim_duration_s=0.2, release_s=None, duration_s=0.3)
     ref = simulate_trial(cfg, "isometric", plan)
-    ros.rig(mode="isometric", seed=7, plan_stim_on_s=0.05, plan_stim_duration_s=0.2,
-            plan_duration_s=0.3)
+    ros.rig(mode="isometric", seed=7, publish_states=True, plan_stim_on_s=0.05,
+            plan_stim_duration_s=0.2, plan_duration_s=0.3)
     col = Collector(ros)
     tab, final = run_trial(ros, col)
     assert final["config"]["noise_seed"] == noise_seed_for(7, 1)
-    want = instrument_readings(ref, cfg.instruments, "isometric", seed=noise_seed_for(7, 1))
+    np.testing.assert_allclose(tab["f_mtc_N"], ref.f_mtc_N, rtol=0, atol=2e-3)
+
+    class Truth:
+        mode = "isometric"
+        height_m = tab["height_m"]
+        f_mtc_N = tab["f_mtc_N"]
+    want = instrument_readings(Truth, cfg.instruments, seed=noise_seed_for(7, 1))
     np.testing.assert_array_equal(tab["force_N"], want["force_N"])
     np.testing.assert_array_equal(tab["force_raw"], want["force_raw"])
     assert np.std(tab["force_N"][:40]) > 0  # the noise is there (SD 0.01 N > 1/2 step)
+    other = instrument_readings(Truth, cfg.instruments, seed=noise_seed_for(7, 2))
+    assert not np.array_equal(other["force_raw"], want["force_raw"])  # seeds matter
 
 
 @pytest.mark.parametrize("mode,load", [("concentric", 0.1), ("quick_release", 0.3)])
@@ -268,14 +280,19 @@ def test_encoder_5um_counts_sign_and_exact_timing(ros, mode, load):
     ref = simulate_trial(cfg, mode, plan, load_kg=load)
     pos = []
     ros.rig(qos={"sensor_data": DEEP}, mode=mode, load_kg=load, plan_stim_duration_s=0.25,
-            plan_duration_s=0.3, plan_release_s=-1.0 if release is None else release)
+            plan_duration_s=0.3, plan_release_s=-1.0 if release is None else release,
+            publish_states=True)
     ros.node.create_subscription(T("sensor_msgs/msg/JointState"), "/rig/encoder",
                                  lambda m: pos.append(m.position[0]), DEEP)
     col = Collector(ros)
     assert ros.spin_until(lambda: ros.nodes[1].pub_encoder.get_subscription_count() > 0, 5.0)
     tab, final = run_trial(ros, col)
-    want = np.floor(ref.height_m / RES_M + 0.5)
-    np.testing.assert_array_equal(tab["encoder_counts"], want)
+    # the rig's own true height, quantised to 5 um counts (start half-way between edges)
+    np.testing.assert_array_equal(tab["encoder_counts"], np.floor(tab["height_m"] / RES_M + 0.5))
+    # and the core's whole-trial simulation: two integrations agree to ~nm, so a count
+    # may flip only where the height sits on an edge
+    diff = np.abs(tab["encoder_counts"] - np.floor(ref.height_m / RES_M + 0.5))
+    assert diff.max() <= 1 and np.mean(diff == 0) >= 0.99
     assert tab["encoder_counts"].max() > 100  # rose by more than 0.5 mm
     assert tab["encoder_counts"].min() >= 0
     assert ros.spin_until(lambda: len(pos) >= 300, 5.0)
