@@ -274,12 +274,19 @@ def _step_through(cfg, mode, plan, load, variant):
 def test_rig_stepper_reproduces_simulate_trial(cfg, variant, mode):
     plan = TrialPlan(0.0, 0.3, 0.15 if mode is Mode.QUICK_RELEASE else None, 0.4)
     load = None if mode is Mode.ISOMETRIC else 0.2
-    r = simulate_trial(cfg, mode, plan, load_kg=load, variant=variant)
+    # dense=False advances one sample per call exactly as Rig.step does: same numbers
+    r = simulate_trial(cfg, mode, plan, load_kg=load, variant=variant, dense=False)
     rig, samples = _step_through(cfg, mode, plan, load, variant)
+    # the default dense run steps across ticks: another solution of the same ODE at the same
+    # rtol, so it may differ by the sum of two global errors (each < 1e-5 scaled, see the
+    # convergence test)
+    rd = simulate_trial(cfg, mode, plan, load_kg=load, variant=variant)
     for attr, scale in (("q", 1.0), ("l_ce_m", 0.015), ("l_m_m", 0.06), ("v_m_m_per_s", 0.15),
                         ("f_mtc_N", 30.0), ("height_m", 0.01)):
         got = np.array([getattr(s, attr) for s in samples])
         assert np.max(np.abs(got - getattr(r, attr))) <= 1e-9 * scale, attr
+        assert np.max(np.abs(got - getattr(rd, attr))) <= 2e-5 * scale, attr
+    assert list(rd.phase) == list(r.phase)
     assert [s.phase for s in samples] == list(r.phase)
     assert [s.k for s in samples] == list(range(plan.n_samples))
     assert [s.t_s for s in samples] == pytest.approx(list(r.time_s), abs=1e-15)

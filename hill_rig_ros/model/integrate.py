@@ -19,7 +19,7 @@ import numpy as np
 
 from ._jit import jit
 from .mechanics import (
-    P_FREE, P_RESTING, X_SUPPORT, lift_off_margin, rhs,
+    LSEE0, P_FREE, P_RESTING, X_SUPPORT, kinetics, lift_off_margin, mtc_length, rhs,
 )
 
 # Dormand-Prince 5(4) coefficients
@@ -32,6 +32,10 @@ A61, A62, A63, A64, A65 = 9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0
 B1, B3, B4, B5, B6 = 35.0 / 384.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0
 E1, E3, E4, E5, E6, E7 = (71.0 / 57600.0, -71.0 / 16695.0, 71.0 / 1920.0, -17253.0 / 339200.0,
                           22.0 / 525.0, -1.0 / 40.0)
+# Dormand-Prince continuous extension of order 4 (Hairer, Norsett & Wanner, dopri5)
+D1, D3, D4, D5, D6, D7 = (-12715105075.0 / 11282082432.0, 87487479700.0 / 32700410799.0,
+                          -10690763975.0 / 1880347072.0, 701980252875.0 / 199316789632.0,
+                          -1453857185.0 / 822651844.0, 69997945.0 / 29380423.0)
 # ode23s constants
 ROS_D = 1.0 / (2.0 + math.sqrt(2.0))
 ROS_E32 = 6.0 + math.sqrt(2.0)
@@ -167,6 +171,65 @@ def _hermite(y0, f0, y1, f1, h, s, out):
 
 
 @jit
+def _dopri_dense(y0, f0, k3, k4, k5, k6, f1, y1, h, s, out):
+    """Dormand-Prince 4th-order dense output at theta = s of the step just taken."""
+    for i in range(N):
+        r2 = y1[i] - y0[i]
+        r3 = h * f0[i] - r2
+        r4 = r2 - h * f1[i] - r3
+        r5 = h * (D1 * f0[i] + D3 * k3[i] + D4 * k4[i] + D5 * k5[i] + D6 * k6[i] + D7 * f1[i])
+        out[i] = y0[i] + s * (r2 + (1.0 - s) * (r3 + s * (r4 + (1.0 - s) * r5)))
+
+
+@jit
+def _interpolate(y0, f0, k3, k4, k5, k6, f1, y1, h, s, dense_dopri, out):
+    """State at theta = s of the last step: Dormand-Prince dense output, or cubic Hermite."""
+    if dense_dopri:
+        _dopri_dense(y0, f0, k3, k4, k5, k6, f1, y1, h, s, out)
+    else:
+        _hermite(y0, f0, y1, f1, h, s, out)
+
+
+@jit
+def write_sample(y, phase, P, flags, out, phase_out, k):
+    """Outputs of sample k: (q, l_CE, l_m, dl_m/dt, F_m, height) and the phase code."""
+    xdot = y[3] if phase == P_FREE else 0.0
+    q, l_m, ldot_m, v_ce, F_m, F_ce = kinetics(y[0], y[1], y[2], xdot, P, flags)
+    out[k, 0] = q
+    out[k, 1] = y[1]
+    out[k, 2] = l_m
+    out[k, 3] = ldot_m
+    out[k, 4] = F_m
+    out[k, 5] = P[X_SUPPORT] - y[2]
+    phase_out[k] = phase
+
+
+@jit
+def _fill(t, h, y0, f0, k3, k4, k5, k6, f1, y1, dense_dopri, phase, P, flags, out, phase_out, k_next,
+          dt, ys):
+    """Write every sample k >= k_next with t_k in (t, t + h]; returns the next unfilled k."""
+    n = out.shape[0]
+    while k_next < n and k_next * dt <= t + h * (1.0 + 1e-12):
+        s = (k_next * dt - t) / h
+        if s >= 1.0:
+            for i in range(N):
+                ys[i] = y1[i]
+        elif dense_dopri:
+            _dopri_dense(y0, f0, k3, k4, k5, k6, f1, y1, h, s, ys)
+        else:
+            _hermite(y0, f0, y1, f1, h, s, ys)
+        write_sample(ys, phase, P, flags, out, phase_out, k_next)
+        k_next += 1
+    return k_next
+
+
+@jit
+def _slack_value(y, P):
+    """l_SE - l_SEE,0 (m): where the SEE goes slack or taut Eq. 4 has its onset kink."""
+    return mtc_length(y[1], y[2], P) - y[1] - P[LSEE0]
+
+
+@jit
 def _event_value(y, phase, P, flags):
     if phase == P_RESTING:
         return lift_off_margin(y, P, flags)
@@ -180,13 +243,27 @@ def advance(y, t0, t1, stim, phase, P, flags, h, rtol, stats):
     """Integrate y in place from t0 to t1 with constant STIM, handling lift-off and landing.
 
     Returns (phase, h_next). stats (float64[6]) accumulates: [0] rhs evaluations, [1] accepted
-    steps, [2] rejected steps, [3] Rosenbrock steps, [4] time of the last lift-off in this
+    steps, [2] rejected steps, [3] Rosenbrock steps, [4] time of the first lift-off in this
     interval (nan if none), [5] time of the last landing (nan if none).
     """
+    phase, h, k = advance_sampled(y, t0, t1, stim, phase, P, flags, h, rtol, stats, 1.0,
+                                  np.empty((0, 6)), np.empty(0, dtype=np.int64), 0)
+    return phase, h
+
+
+@jit
+def advance_sampled(y, t0, t1, stim, phase, P, flags, h, rtol, stats, dt, out, phase_out, k_next):
+    """``advance`` across many samples: steps are not cut at sample ticks, and the outputs
+    of every sample k >= k_next with t_k = k dt in (t0, t1] come from the dense output of
+    the step that covers it (4th order for Dormand-Prince, cubic Hermite for Rosenbrock
+    and event steps). Returns (phase, h_next, next unfilled k)."""
     f0 = np.empty(N)
     k2 = np.empty(N); k3 = np.empty(N); k4 = np.empty(N); k5 = np.empty(N); k6 = np.empty(N)
     f1 = np.empty(N); yt = np.empty(N); y1 = np.empty(N); err = np.empty(N); ye = np.empty(N)
     J = np.empty((N, N)); W = np.empty((N, N)); b = np.empty(N); ft = np.empty(N)
+    ys = np.empty(N)
+    sampled = out.shape[0] > 0
+    h_max = 0.01  # s: a step never spans a lift-off margin that rises and falls again
     stats[4] = np.nan
     stats[5] = np.nan
     t = t0
@@ -197,10 +274,15 @@ def advance(y, t0, t1, stim, phase, P, flags, h, rtol, stats):
     if h <= 0.0 or not math.isfinite(h):
         h = 1e-4
     g0 = _event_value(y, phase, P, flags)
+    s0 = _slack_value(y, P)
+    skip_kink = False
     n_iter = 0
     while t < t1 and n_iter < 10_000_000:
         n_iter += 1
         last = False
+        # steps while resting are capped at one sample: the lift-off time is then as accurate
+        # as with one advance per sample (it is a feature the model lab reads)
+        h = min(h, h_max if phase != P_RESTING else 1e-3)
         h_untruncated = h
         if t + h >= t1 - 1e-15 * max(1.0, abs(t1)):
             h = t1 - t
@@ -233,7 +315,7 @@ def advance(y, t0, t1, stim, phase, P, flags, h, rtol, stats):
                 lo, hi = 0.0, 1.0
                 for _ in range(60):
                     mid = 0.5 * (lo + hi)
-                    _hermite(y, f0, y1, f1, h, mid, ye)
+                    _interpolate(y, f0, k3, k4, k5, k6, f1, y1, h, mid, not stiff, ye)
                     gm = _event_value(ye, phase, P, flags)
                     if gm > 0.0:
                         hi = mid
@@ -246,13 +328,17 @@ def advance(y, t0, t1, stim, phase, P, flags, h, rtol, stats):
                     stats[0] += _ros_step(y, f0, he, J, stim, phase, P, flags, k2, k3, k4, k5, f1, yt, ye, err, W, b)
                 else:
                     stats[0] += _dopri_step(y, f0, he, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt, ye, err) - 1
+                if sampled:
+                    k_next = _fill(t, he, y, f0, k3, k4, k5, k6, f1, ye, not stiff, phase, P, flags,
+                                   out, phase_out, k_next, dt, ys)
                 for i in range(N):
                     y[i] = ye[i]
                 t = t + he
                 if phase == P_RESTING:
                     phase = P_FREE
                     y[3] = 0.0
-                    stats[4] = t
+                    if math.isnan(stats[4]):
+                        stats[4] = t
                 else:
                     phase = P_RESTING
                     y[2] = P[X_SUPPORT]
@@ -261,14 +347,50 @@ def advance(y, t0, t1, stim, phase, P, flags, h, rtol, stats):
                 rhs(y, stim, phase, P, flags, f0)
                 stats[0] += 1
                 g0 = _event_value(y, phase, P, flags)
+                s0 = _slack_value(y, P)
                 if phase == P_RESTING and g0 > 0.0:
                     # landed while the MTC still pulls harder than the weight: lift off again
                     phase = P_FREE
-                    stats[4] = t
+                    if math.isnan(stats[4]):
+                        stats[4] = t
                     rhs(y, stim, phase, P, flags, f0)
                     g0 = _event_value(y, phase, P, flags)
                 h = max(h * 0.5, 1e-7)
                 continue
+            # The moving load can slacken the SEE and catch it again: step exactly to the
+            # onset of Eq. 4 at l_SEE,0 (third derivative unbounded) instead of across it.
+            s1 = _slack_value(y1, P) if phase == P_FREE else s0
+            if phase == P_FREE and not skip_kink and (s0 > 0.0) != (s1 > 0.0):
+                lo, hi = 0.0, 1.0
+                for _ in range(60):
+                    mid = 0.5 * (lo + hi)
+                    _interpolate(y, f0, k3, k4, k5, k6, f1, y1, h, mid, not stiff, ye)
+                    if (_slack_value(ye, P) > 0.0) != (s0 > 0.0):
+                        hi = mid
+                    else:
+                        lo = mid
+                he = hi * h
+                if stiff:
+                    stats[0] += _ros_step(y, f0, he, J, stim, phase, P, flags, k2, k3, k4, k5, f1, yt, ye, err, W, b)
+                else:
+                    stats[0] += _dopri_step(y, f0, he, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt, ye, err) - 1
+                if sampled:
+                    k_next = _fill(t, he, y, f0, k3, k4, k5, k6, f1, ye, not stiff, phase, P, flags,
+                                   out, phase_out, k_next, dt, ys)
+                for i in range(N):
+                    y[i] = ye[i]
+                    f0[i] = f1[i]
+                t = t + he
+                g0 = _event_value(y, phase, P, flags)
+                s0 = _slack_value(y, P)
+                skip_kink = True   # the next step starts on the kink: do not find it again
+                h = max(h * 0.5, 1e-7)
+                continue
+            skip_kink = False
+            s0 = s1
+            if sampled:
+                k_next = _fill(t, t_new - t, y, f0, k3, k4, k5, k6, f1, y1, not stiff, phase, P, flags,
+                               out, phase_out, k_next, dt, ys)
             for i in range(N):
                 y[i] = y1[i]
                 f0[i] = f1[i]
@@ -295,5 +417,5 @@ def advance(y, t0, t1, stim, phase, P, flags, h, rtol, stats):
             if not stiff and h < STIFF_H:
                 stiff = True
     if stiff:
-        return phase, -h
-    return phase, h
+        return phase, -h, k_next
+    return phase, h, k_next

@@ -17,7 +17,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ._jit import jit
-from .integrate import STIM_STEP_H, advance
+from .integrate import STIM_STEP_H, advance, advance_sampled, write_sample
 from .mechanics import (
     P_CLAMPED, P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin, rhs,
 )
@@ -25,6 +25,8 @@ from .parameters import Config, Extensions, Mode, ProtocolDefaults, Variant
 from .rig import DT_S, DEFAULT_RTOL, Rig
 
 __all__ = ["TrialPlan", "TrialResult", "simulate_trial", "simulate_trial_scipy"]
+
+DT = DT_S  # module constant for the compiled loops
 
 
 def _tick(t_s: float | None) -> int | None:
@@ -139,6 +141,49 @@ def _run(y, phase, P, flags, stim, release_k, rtol, out, phase_out, stats):
     return lift_off
 
 
+@jit
+def _run_dense(y, phase, P, flags, stim, release_k, rtol, out, phase_out, stats):
+    """Compiled trial loop that steps across sample ticks (dense output between them).
+
+    Integration segments end only where STIM changes and at the release tick; the results
+    agree with ``_run`` (one ``advance`` per sample) to the integration tolerance.
+    """
+    n = stim.shape[0]
+    h = 1e-4
+    lift_off = np.nan
+    write_sample(y, phase, P, flags, out, phase_out, 0)
+    k = 0
+    if release_k == 0:
+        k = -1  # handle a release at tick 0 below
+    while True:
+        if k == release_k or (k == -1 and release_k == 0):
+            if k == -1:
+                k = 0
+            if phase == P_HELD:
+                if y[2] < P[X_SUPPORT] or lift_off_margin(y, P, flags) > 0.0:
+                    phase = P_FREE
+                    if not y[2] < P[X_SUPPORT] and math.isnan(lift_off):
+                        lift_off = k * DT
+                else:
+                    phase = P_RESTING
+                write_sample(y, phase, P, flags, out, phase_out, k)
+        if k >= n - 1:
+            break
+        kb = k + 1
+        while kb < n - 1 and stim[kb] == stim[k] and kb != release_k:
+            kb += 1
+        if k > 0 and stim[k] != stim[k - 1]:
+            h = math.copysign(min(abs(h), STIM_STEP_H), h)
+        phase, h, kn = advance_sampled(y, k * DT, kb * DT, stim[k], phase, P, flags, h, rtol, stats,
+                                       DT, out, phase_out, k + 1)
+        if not math.isnan(stats[4]) and math.isnan(lift_off):
+            lift_off = stats[4]
+        if kn <= kb:  # the last sample of the segment sits on its end: write it from y itself
+            write_sample(y, phase, P, flags, out, phase_out, kb)
+        k = kb
+    return lift_off
+
+
 def _result(rig: Rig, plan: TrialPlan, stim: np.ndarray, out: np.ndarray, phases: np.ndarray,
             lift_off: float | None, stats: dict) -> TrialResult:
     n = plan.n_samples
@@ -155,11 +200,13 @@ def _result(rig: Rig, plan: TrialPlan, stim: np.ndarray, out: np.ndarray, phases
 
 def simulate_trial(config: Config, mode, plan: TrialPlan | None = None, *, load_kg: float | None = None,
                    length_m: float | None = None, variant=Variant.NONE, extensions: Extensions = Extensions(),
-                   rtol: float = DEFAULT_RTOL) -> TrialResult:
+                   rtol: float = DEFAULT_RTOL, dense: bool = True) -> TrialResult:
     """Simulate one trial on the rig; plan defaults to the paper's protocol for the mode.
 
     The release of ``plan`` applies in quick-release mode only (concentric trials start
-    released, isometric ones are clamped).
+    released, isometric ones are clamped). ``dense=True`` (default) steps across sample
+    ticks and samples the dense output, several times cheaper; ``dense=False`` advances one
+    sample at a time exactly as ``Rig.step`` does (identical numbers to the stepper).
     """
     rig = Rig(config, mode, load_kg=load_kg, length_m=length_m, variant=variant, extensions=extensions, rtol=rtol)
     plan = plan if plan is not None else TrialPlan.default(rig.mode, config.protocol)
@@ -169,7 +216,8 @@ def simulate_trial(config: Config, mode, plan: TrialPlan | None = None, *, load_
     phases = np.empty(n, dtype=np.int64)
     stats = np.zeros(6)
     rk = plan.release_tick if (rig.mode is Mode.QUICK_RELEASE and plan.release_tick is not None) else -1
-    lift = _run(rig.y, rig._phase, rig.P, rig.flags, stim, rk, rig.rtol, out, phases, stats)
+    loop = _run_dense if dense else _run
+    lift = loop(rig.y, rig._phase, rig.P, rig.flags, stim, rk, rig.rtol, out, phases, stats)
     info = {"rhs_evaluations": int(stats[0]), "steps": int(stats[1]), "rejected": int(stats[2]),
             "rosenbrock_steps": int(stats[3])}
     return _result(rig, plan, stim, out, phases, None if math.isnan(lift) else float(lift), info)
