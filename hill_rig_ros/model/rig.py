@@ -20,7 +20,8 @@ from .mechanics import (
 )
 from .parameters import Activation, Config, Extensions, Mode, Phase, Variant
 
-DT_S = 1e-3           # s, one DAQ sample
+SAMPLE_RATE_HZ = 1000.0  # Hz, the DAQ rate: sample k is at t_k = k / SAMPLE_RATE_HZ
+DT_S = 1e-3              # s, one DAQ sample
 DEFAULT_RTOL = 1e-7   # relative tolerance of the adaptive integrator
 
 
@@ -212,7 +213,7 @@ class Rig:
             raise ValueError("release refused: in isometric mode the MTC is clamped to the force transducer")
         if self._phase != P_HELD:
             raise ValueError(f"release refused: nothing is held (the load is {self.phase.value})")
-        self.release_time_s = self.k * DT_S
+        self.release_time_s = self.k / SAMPLE_RATE_HZ
         above_support = self.y[2] < self.P[X_SUPPORT]
         if above_support or lift_off_margin(self.y, self.P, self.flags) > 0.0:
             self._phase = P_FREE
@@ -235,7 +236,7 @@ class Rig:
 
     @property
     def t_s(self) -> float:
-        return self.k * DT_S
+        return self.k / SAMPLE_RATE_HZ
 
     @property
     def sample(self) -> Sample:
@@ -245,10 +246,10 @@ class Rig:
         y = self.y
         xdot = y[3] if self._phase == P_FREE else 0.0
         q, l_m, ldot_m, v_ce, F_m, F_ce = kinetics(y[0], y[1], y[2], xdot, self.P, self.flags)
-        return Sample(k=self.k, t_s=self.k * DT_S, q=float(q), l_ce_m=float(y[1]), l_m_m=float(l_m),
+        return Sample(k=self.k, t_s=self.k / SAMPLE_RATE_HZ, q=float(q), l_ce_m=float(y[1]), l_m_m=float(l_m),
                       v_m_m_per_s=float(ldot_m), f_mtc_N=float(F_m), height_m=float(self.P[X_SUPPORT] - y[2]),
                       phase=PHASE_FROM_CODE[self._phase], lifted_off=self.lifted_off)
 
 
-__all__ = ["Rig", "Sample", "DT_S", "check_stim", "check_setup", "length_range_m", "initial_state",
+__all__ = ["Rig", "Sample", "DT_S", "SAMPLE_RATE_HZ", "check_stim", "check_setup", "length_range_m", "initial_state",
            "parse_mode", "parse_variant"]

@@ -22,7 +22,7 @@ from .mechanics import (
     P_CLAMPED, P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin, rhs,
 )
 from .parameters import Config, Extensions, Mode, ProtocolDefaults, Variant
-from .rig import DT_S, DEFAULT_RTOL, Rig
+from .rig import DT_S, DEFAULT_RTOL, SAMPLE_RATE_HZ, Rig
 
 __all__ = ["TrialPlan", "TrialResult", "simulate_trial", "simulate_trial_scipy"]
 
@@ -188,12 +188,12 @@ def _result(rig: Rig, plan: TrialPlan, stim: np.ndarray, out: np.ndarray, phases
             lift_off: float | None, stats: dict) -> TrialResult:
     n = plan.n_samples
     return TrialResult(
-        time_s=np.arange(n) * DT_S, stim=stim, q=out[:, 0].copy(), l_ce_m=out[:, 1].copy(),
+        time_s=np.arange(n) / SAMPLE_RATE_HZ, stim=stim, q=out[:, 0].copy(), l_ce_m=out[:, 1].copy(),
         l_m_m=out[:, 2].copy(), v_m_m_per_s=out[:, 3].copy(), f_mtc_N=out[:, 4].copy(),
         height_m=out[:, 5].copy(), phase=np.array([PHASE_FROM_CODE[int(c)] for c in phases], dtype=object),
         mode=rig.mode, load_kg=rig.load_kg, length_m=rig.length_m, plan=plan, variant=rig.variant,
         extensions=rig.extensions, lift_off_time_s=lift_off,
-        release_time_s=(plan.release_tick * DT_S if plan.release_tick is not None
+        release_time_s=(plan.release_tick / SAMPLE_RATE_HZ if plan.release_tick is not None
                         and rig.mode is Mode.QUICK_RELEASE else None),
         stats=stats)
 
