@@ -31,7 +31,7 @@ from .identify import FitProblem, FitResult, fit, free_specs
 from .mechanisms import (
     BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, ModelSpec, base_spec, get_value, mechanism_names,
 )
-from .select import Candidate, LooResult, Ranking, loo, rank, refine
+from .select import Candidate, LooResult, loo, rank, refine, simulate_loo
 from .simulate import Prediction, Predictor
 
 __all__ = ["analyze", "LabOptions", "RESULT_FORMAT", "FAST", "THOROUGH"]
@@ -228,8 +228,12 @@ def _analyze(dataset_dir: str | Path, params: str | Path | None = None, *, free:
         disc, data_f, model_f = D.compare(trials, base_final, ext_c.fine if ext_c else None,
                                           n_draws=opts["n_draws"])
         text = D.findings(trials, disc, data_f, model_f)
-        # 4. gain on held-out trials
-        gain = _gain(trials, pr, base_c, ext_c, data_f) if ext_c is not None else None
+        # 4. gain on held-out trials: simulate the leave-one-out refits of both models
+        gain = None
+        if ext_c is not None:
+            simulate_loo(base_c.fine.problem, base_c.loo)
+            simulate_loo(ext_c.fine.problem, ext_c.loo)
+            gain = _gain(trials, pr, base_c, ext_c, data_f)
         final = ext_c.fine if ext_c is not None else base_final
         n_sims = pr.n_simulations
     ranking = []
@@ -254,6 +258,7 @@ def _analyze(dataset_dir: str | Path, params: str | Path | None = None, *, free:
         "ranking": ranking,
         "margin": _num(rk.margin),
         "margin_groups_fraction": _num(rk.margin_groups),
+        "margin_relative": _num(rk.margin / max(rk.candidates[rk.winner].score, 1e-300)),
         "penalty_per_parameter": _num(rk.penalty_per_param),
         "gain": gain,
         "discrepancies": [d.as_dict() for d in disc],

@@ -8,13 +8,16 @@ Coarse to fine (docs/model-lab.md):
    own parameters. Cheap: a handful of Jacobian columns.
 2. **Refine.** The ``top`` best-screened mechanisms and ``none`` are refitted with all
    free base parameters plus their own, warm-started from the screen.
-3. **Leave one group out.** For each refined candidate and each group (one load: its
-   concentric and quick-release trials; or one isometric length), the parameters are
-   refitted without that group by one bounded Gauss-Newton step from the full fit
-   (the Jacobian is at hand), and the left-out trials are *simulated* at the refitted
-   parameters. The score is the held-out cost per residual (chi^2/N in noise units:
-   ~1 when the model predicts within noise) plus a BIC-like penalty ln(N)/N per
-   mechanism parameter. Lower is better.
+3. **Leave one group out.** For each candidate and each group (one load: its
+   concentric and quick-release trials; or one isometric length), the fit is re-solved
+   without that group on its Gauss-Newton model (the Jacobian is at hand; a prior of 1 %
+   of each parameter's range keeps parameters that only the left-out group determines
+   near the full fit) and the group's residuals are predicted. The score is the held-out
+   cost per residual (chi^2/N in noise units: ~1 when the model predicts within noise)
+   plus a BIC-like penalty ln(N)/N per mechanism parameter. Lower is better. Every
+   candidate refits the same set (its own + all free base parameters). For the gain,
+   the held-out trials of the cause and of ``none`` are then *simulated* at the
+   leave-one-out parameters.
 
 The cause is the lowest score; ``none`` wins ties within the penalty. When the winner
 reduces to a simpler mechanism (force-dependent serial damping whose R_SE cannot be told
@@ -39,11 +42,13 @@ __all__ = ["Candidate", "Ranking", "screen", "refine", "loo", "rank", "LooResult
 
 @dataclass
 class LooResult:
-    """Held-out predictions of one candidate: per group the refitted z and the residuals."""
-    score_chi2: float                       # sum of held-out squared residuals / N
+    """Leave-one-group-out of one candidate: per group the refitted z and the cost."""
+    score_chi2: float                       # held-out sum of squares / N (linear model)
     by_group: dict[str, float]              # group -> held-out cost per residual
-    predictions: dict[str, dict[int, Prediction]]  # group -> predictions of its conditions
+    steps: dict[str, np.ndarray]            # group -> refitted normalised parameters
     n: int
+    predictions: dict[str, dict[int, Prediction]] = field(default_factory=dict)  # simulate_loo
+    simulated_chi2: float = float("nan")
 
 
 @dataclass
@@ -98,13 +103,16 @@ def screen(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec, base
     starts = [base_fit.spec] + ([file_spec] if file_spec is not None else [])
     for name, mech in MECHANISMS.items():
         free = _mech_free(mech, base_free, coupled_only=True)
-        best = None
-        # starting values: the mechanism's own, and "switched off" (nested in the base
-        # model, so the screen can never end worse than the base fit it starts from)
+        # starting values: the mechanism's own, and "switched off" where it can be
         combos = list(itertools.product(*[p.start for p in mech.parameters]))
         if all(p.off is not None for p in mech.parameters):
             combos.append(tuple(p.off for p in mech.parameters))
+        # two start families, each fitted briefly: the base fit (right when the effect is
+        # small) and the parameter file (right when the base fit has bent its parameters
+        # to mimic a large effect, e.g. tau_q = 5 ms against parallel damping)
+        best_res = None
         for s_base in starts:
+            best = None
             for combo in combos:
                 s = mech.apply(s_base, dict(zip(mech.parameter_names, combo)))
                 prob = FitProblem(predictor, s, free, label=f"screen {name}")
@@ -112,9 +120,11 @@ def screen(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec, base
                 c = float(r @ r)
                 if best is None or c < best[0]:
                     best = (c, s)
-        prob = FitProblem(predictor, best[1], free, progress=progress, label=f"screen {name}")
-        res = fit(prob, max_nfev=max_nfev, assess_result=False)
-        out[name] = Candidate(name, len(mech.parameters), screen=res)
+            prob = FitProblem(predictor, best[1], free, progress=progress, label=f"screen {name}")
+            res = fit(prob, max_nfev=max_nfev, assess_result=False)
+            if best_res is None or res.cost_per_sample < best_res.cost_per_sample:
+                best_res = res
+        out[name] = Candidate(name, len(mech.parameters), screen=best_res)
     return out
 
 
@@ -134,25 +144,34 @@ def refine(predictor: Predictor, cand: Candidate, base_free: Sequence[ParameterS
     return fit(prob, max_nfev=max_nfev)
 
 
-def loo(fitres: FitResult, ridge: float = 1.0) -> LooResult:
-    """Leave-one-group-out by one bounded Gauss-Newton step, then simulation.
+def loo_linear(prob: FitProblem, z: np.ndarray, r: np.ndarray, J: np.ndarray,
+               ridge: float = 1e4) -> LooResult:
+    """Leave-one-group-out on the Gauss-Newton model of a fit (no simulation).
 
-    ``ridge`` (noise units per unit of z) keeps the step finite in directions the
-    remaining data do not constrain (e.g. isometric-only parameters when the only
-    isometric length is left out).
+    For each group the fit is re-solved without the group's rows as a bounded linear
+    least-squares problem in the step dz (normal equations of the remaining rows,
+    compressed to p x p), and the held-out residuals are predicted as r_g + J_g dz.
+    Because every fold re-minimises the same linear model, the score does not depend on
+    how far the full fit's optimiser got (a fit stopped early would otherwise gain from
+    completing its convergence on the other groups: measured on null data, 0.95 vs 1.08
+    for the same model at two convergence levels).
+
+    ``ridge`` (noise units per unit of z squared) is a Gaussian prior centred on the
+    full fit with SD 1/sqrt(ridge) in normalised coordinates, 1 % of a parameter's range
+    by default. It matters only where the remaining data do not determine a parameter to
+    better than that, e.g. the descending-limb exponent when the only long isometric
+    length is left out: without it the step there is arbitrary (the data say nothing),
+    and that arbitrariness, different for every candidate, swamped the differences
+    between them (measured: held-out cost 164 vs 1.3 for that group on null data).
     """
-    prob = fitres.problem
     pr = prob.predictor
-    z, r, J = fitres.z, fitres.residual, fitres.jac
     groups = _groups(pr, prob.fit_trials)
-    total, n_tot = 0.0, 0
-    by_group, preds_by_group = {}, {}
     p = J.shape[1]
     H_all, g_all = J.T @ J, J.T @ r
+    total, n_tot = 0.0, 0
+    by_group, steps = {}, {}
     for g, members in groups.items():
         held = prob.rows(members)
-        # normal equations of the remaining rows, compressed to a p x p least-squares
-        # problem ||R d + R^-T J'r||^2 (R'R = J'J without the held-out rows + ridge)
         H = H_all - J[held].T @ J[held] + ridge * np.eye(p)
         b = g_all - J[held].T @ r[held]
         try:
@@ -160,17 +179,57 @@ def loo(fitres: FitResult, ridge: float = 1.0) -> LooResult:
         except np.linalg.LinAlgError:
             w, V = np.linalg.eigh(H)
             R = (V * np.sqrt(np.maximum(w, 1e-12))).T
-        rhs = -np.linalg.solve(R.T, b)
+        rhs = -np.linalg.solve(R.T, b)       # ||R dz - rhs||^2 = ||J_-g dz + r_-g||^2 + ridge |dz|^2 + c
         sol = optimize.lsq_linear(R, rhs, bounds=(-z, 1.0 - z), method="bvls")
-        zg = np.clip(z + sol.x, 0.0, 1.0)
-        conds = pr.conditions_for(members)
-        preds = pr.predict(prob.spec_at(zg), conds)
-        rg = np.concatenate([prob.trial_residual(i, preds[pr.trial_condition[i]]) for i in members])
+        rg = r[held] + J[held] @ sol.x
         by_group[g] = float(rg @ rg) / max(rg.size, 1)
-        preds_by_group[g] = preds
+        steps[g] = np.clip(z + sol.x, 0.0, 1.0)
         total += float(rg @ rg)
         n_tot += rg.size
-    return LooResult(total / max(n_tot, 1), by_group, preds_by_group, n_tot)
+    return LooResult(total / max(n_tot, 1), by_group, steps, n_tot)
+
+
+def loo(fitres: FitResult, ridge: float = 1e4) -> LooResult:
+    """``loo_linear`` of a fit result."""
+    return loo_linear(fitres.problem, fitres.z, fitres.residual, fitres.jac, ridge)
+
+
+def simulate_loo(prob: FitProblem, lr: LooResult) -> LooResult:
+    """Simulate every group's held-out trials at its leave-one-out parameters (for the
+    gain: real predictions, not the linear model). Fills ``lr.predictions`` and
+    ``lr.simulated_chi2``."""
+    pr = prob.predictor
+    groups = _groups(pr, prob.fit_trials)
+    total, n = 0.0, 0
+    for g, members in groups.items():
+        preds = pr.predict(prob.spec_at(lr.steps[g]), pr.conditions_for(members))
+        rg = np.concatenate([prob.trial_residual(i, preds[pr.trial_condition[i]]) for i in members])
+        lr.predictions[g] = preds
+        total += float(rg @ rg)
+        n += rg.size
+    lr.simulated_chi2 = total / max(n, 1)
+    return lr
+
+
+def _assembled(cand: Candidate, none_fit: FitResult, base_free: Sequence[ParameterSpec]):
+    """Problem, z, r and J over (own + all base free parameters) for a screened-only
+    candidate: its own and coupled columns from the screen Jacobian, the other base
+    columns from the refined base fit (same rows, same normalised coordinates), so that
+    its leave-one-out refits the same parameter set as a refined candidate's."""
+    scr = cand.screen
+    mech = MECHANISMS[cand.name]
+    free = _mech_free(mech, base_free, coupled_only=False)
+    prob = FitProblem(scr.problem.predictor, scr.spec, free, label=f"assembled {cand.name}")
+    z = prob.start_z()
+    scr_cols = {p.name: j for j, p in enumerate(scr.problem.free)}
+    base_cols = {p.name: j for j, p in enumerate(none_fit.problem.free)}
+    J = np.empty((scr.residual.size, len(free)))
+    for j, p in enumerate(free):
+        if p.name in scr_cols:
+            J[:, j] = scr.jac[:, scr_cols[p.name]]
+        else:
+            J[:, j] = none_fit.jac[:, base_cols[p.name]]
+    return prob, z, scr.residual, J
 
 
 def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
@@ -190,15 +249,14 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
         c.loo = loo(c.fine)
         c.score = c.loo.score_chi2 + pen * c.n_params
         c.stage = "refined"
+    none_fit = cands[NONE].fine
     for c in screened[top:]:
-        # screened out: scored from the screen fit (its own + coupled parameters only)
-        c.loo = loo(c.screen)
+        # screened out: same parameter set as the refined ones (see _assembled)
+        prob, z, r, J = _assembled(c, none_fit, base_free)
+        c.loo = loo_linear(prob, z, r, J)
         c.score = c.loo.score_chi2 + pen * c.n_params
         c.stage = "screen"
     order = sorted(cands, key=lambda k: (cands[k].score, cands[k].n_params))
-    # refined candidates rank before screened-out ones with a better-looking score? no:
-    # a screened-out score comes from a poorer fit, so it can only be worse than its
-    # refined value; keep the plain order.
     winner = order[0]
     cause = winner
     # the honest answer when the force dependence is not resolved (issue: R_SE ~ 1)
