@@ -212,7 +212,8 @@ def test_1khz_stamps_strictly_increasing_without_gaps(ros):
     assert final["status"] == "done" and final["plan"]["n_samples"] == n
     np.testing.assert_array_equal(tab["k"], np.arange(n))
     np.testing.assert_array_equal(np.diff(tab["k_device"]), np.ones(n - 1))
-    np.testing.assert_array_equal(tab["time_s"], np.arange(n) * 1e-3)
+    core = simulate_trial(load_config(), "concentric", TrialPlan(0.0, 0.3, None, 0.4), load_kg=0.2)
+    np.testing.assert_array_equal(tab["time_s"], core.time_s)  # t_k as the core has it
     s = np.array(stamps, dtype=np.int64)
     assert s.size == n  # the device clock stands still between trials in sim mode
     np.testing.assert_array_equal(np.diff(s), np.full(n - 1, 1_000_000))
@@ -307,6 +308,7 @@ def test_encoder_5um_counts_sign_and_exact_timing(ros, mode, load):
     if mode == "quick_release":
         assert final["release_time_s"] == pytest.approx(0.15, abs=1e-12)
         assert {"k": 150, "event": "release", "phase": "free"} in final["events"]
+        np.testing.assert_array_equal(tab["time_s"], ref.time_s)
         assert np.all(tab["encoder_counts"][:151] == 0)
 
 

@@ -368,7 +368,7 @@ class RigNode(Node):
                         response.message = f"held at height {rig.sample.height_m:.6f} m"
                 else:
                     rig.release()
-                    response.message = f"released at trial time {rig.t_s - self._k0 * 1e-3:.3f} s"
+                    response.message = f"released at trial time {rig.t_s:.3f} s"
                 response.success = True
             except ValueError as exc:
                 response.success = False
@@ -563,7 +563,7 @@ class RigNode(Node):
 
         if running:
             nan = math.nan
-            row = (K, self._trial, k, k * 1e-3, stim, r.encoder_counts,
+            row = (K, self._trial, k, k / 1000.0, stim, r.encoder_counts,  # t_k = k / 1000 Hz
                    nan if r.force_N is None else r.force_N,
                    nan if r.force_raw is None else r.force_raw,
                    self._phase_code[s.phase.value], 1.0 if s.lifted_off else 0.0)
