@@ -253,10 +253,11 @@ nodes:
         qos: sensor_data
         rate: as velocity (concentric and quick_release modes)
         fields:
-          wrench.force.x: {unit: N, desc: "MTC tension m (g + a); NaN while invalid (load resting or held, smoother not warm)"}
+          wrench.force.x: {unit: N, desc: "MTC tension m (g + a); NaN while invalid (load resting or held, or less than settle_s after lift-off / release)"}
     parameters:
       input: {type: string, default: encoder, values: [encoder, samples], read_only: true, desc: "encoder = /rig/encoder (sensor data, a lost sample restarts the estimate); samples = /rig/samples (lossless batches with trial and phase per sample)"}
       rig:   {type: string, default: /rig, read_only: true, desc: "fully qualified name of the rig node"}
+      settle_s: {type: double, default: 0.01, unit: s, read_only: true, desc: "the force is marked valid from this long after lift-off / release on (the smoother's larger error right after an onset)"}
       lag_samples: {type: integer, default: from the smoother, read_only: true, desc: "stated lag: an estimate is for the input sample this many 1 ms samples back (set by the online smoother; published stamps are that sample's)"}
 
 # Keys of the rig/state JSON (format hill-rig-state/1).

@@ -23,12 +23,12 @@ import sys
 from collections import deque
 from typing import Any, Mapping
 
-import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from ..analysis.smoothing import force_from_motion
 from ..protocol import rows_from_batch
 from .interfaces import contract
 
@@ -39,48 +39,65 @@ _INITIAL_PHASE = {"isometric": "clamped", "concentric": "resting", "quick_releas
 
 def make_estimator(sample_rate_hz: float, resolution_m: float):
     """The online estimator of hill_rig_ros.analysis.smoothing for an encoder record
-    (adapter: the one place that knows the smoother's constructor)."""
+    (fixed-lag penalised spline, 40 Hz half-gain, lag from its kernel's tails)."""
     from ..analysis.smoothing import OnlineSmoother
     return OnlineSmoother(sample_rate_hz=sample_rate_hz, resolution_m=resolution_m)
 
 
-def phase_at(k: int, mode: str, events: list[dict]) -> str:
-    """Phase of trial sample k from the rig's event timeline (rig/state ``events``):
-    the phase of the last phase-changing event at or before k."""
+def phase_at(k: int, mode: str, events: list) -> tuple[str, int | None]:
+    """(phase of trial sample k, sample where the current free phase began or None) from
+    the rig's event timeline (rig/state ``events``: phase-changing events carry 'phase')."""
     ph = _INITIAL_PHASE.get(mode, "resting")
+    since = 0 if ph == _FREE else None
     for e in events:
         if e["k"] > k:
             break
-        if "phase" in e:
+        if "phase" in e and e["phase"] != ph:
             ph = e["phase"]
-    return ph
+            since = e["k"] if ph == _FREE else None
+    return ph, since
 
 
 class AnalysisNode(Node):
     """See module docstring. ``qos`` replaces contract QoS profiles by name;
-    ``estimator_factory(sample_rate_hz, resolution_m)`` replaces the smoother."""
+    ``estimator_factory(sample_rate_hz, resolution_m)`` builds the online estimator."""
 
     def __init__(self, *, node_name: str = NODE, qos: Mapping[str, Any] | None = None,
                  estimator_factory=make_estimator, **kwargs):
         super().__init__(node_name, **kwargs)
         c = self._c = contract()
         spec = c.parameters(NODE)
-        self.input = self.declare_parameter(
-            "input", spec["input"]["default"],
-            ParameterDescriptor(description=spec["input"]["desc"], read_only=True,
-                                additional_constraints="one of: encoder, samples")).value
-        self.rig = self.declare_parameter(
-            "rig", spec["rig"]["default"],
-            ParameterDescriptor(description=spec["rig"]["desc"], read_only=True)).value
+
+        def declare(name, value, extra=""):
+            sp = spec[name]
+            text = sp["desc"] + (f" [{sp['unit']}]" if sp.get("unit") else "")
+            return self.declare_parameter(name, value, ParameterDescriptor(
+                description=text, read_only=bool(sp.get("read_only")),
+                additional_constraints=extra)).value
+
+        self.input = declare("input", spec["input"]["default"], "one of: encoder, samples")
+        self.rig = declare("rig", spec["rig"]["default"])
+        self.settle_s = float(declare("settle_s", float(spec["settle_s"]["default"])))
         if self.input not in ("encoder", "samples"):
             raise ValueError(f"input = {self.input!r} refused: allowed values are encoder, samples")
+        if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
+            raise ValueError(f"settle_s = {self.settle_s!r} refused: must be >= 0 s")
+        from ..model import load_config
+        inst = load_config().instruments  # until the rig's state says otherwise
         self._factory = estimator_factory
-        self._est = None
-        self.lag_samples = None
+        self._fs = float(inst.sample_rate_hz)
+        self._res = inst.reel_circumference_m / inst.encoder_counts_per_rev
+        self._est = estimator_factory(self._fs, self._res)
+        self.lag_samples = int(self._est.lag_samples)
+        declare("lag_samples", self.lag_samples)
         self._state: dict | None = None
-        self._trial = None          # trial the estimator currently runs on
+        self._trial = None          # trial the estimator runs on
+        self._n = None              # its number of samples
         self._last_kd = None        # last device tick fed
-        self._history: deque = deque(maxlen=4096)  # (k_device, k, position, phase) fed
+        self._fed = deque()         # (k_device, k, phase, free_since) of samples not yet estimated
+        self._raw = deque(maxlen=2000)  # encoder input: (k_device, x) not yet mapped to a trial
+        self._ph_last = None        # samples input: phase of the previous row
+        self._since = None          # ... and where its free phase began
         self.gaps = 0
         self.published = 0
         self._pub_v = c.create_publisher(self, NODE, "velocity", qos)
@@ -90,8 +107,9 @@ class AnalysisNode(Node):
         self._mv = T("geometry_msgs/msg/TwistStamped")()
         self._ma = T("geometry_msgs/msg/AccelStamped")()
         self._mf = T("geometry_msgs/msg/WrenchStamped")()
-        for m, frame in ((self._mv, "load"), (self._ma, "load"), (self._mf, "load")):
-            m.header.frame_id = frame
+        for m in (self._mv, self._ma, self._mf):
+            m.header.frame_id = "load"
+        self._codes = {v: p for p, v in c.phase_codes.items()}
         c.subscribe_to(self, "rig", "state", self._on_state, namespace=self.rig, qos_overrides=qos)
         if self.input == "encoder":
             c.subscribe_to(self, "rig", "encoder", self._on_encoder, namespace=self.rig,
@@ -103,75 +121,101 @@ class AnalysisNode(Node):
     # ------------------------------------------------------------------- inputs --
     def _on_state(self, msg) -> None:
         s = json.loads(msg.data)
-        first = self._state is None
+        inst = s["config"]["instruments"]
+        fs = float(inst["sample_rate_hz"])
+        res = inst["reel_circumference_m"] / inst["encoder_counts_per_rev"]
+        if (fs, res) != (self._fs, self._res):
+            self._fs, self._res = fs, res
+            self._est = self._factory(fs, res)
+            self.lag_samples = int(self._est.lag_samples)
+        new_trial = self._state is None or s["trial"] != self._state["trial"]
         self._state = s
-        if first or self._est is None:
-            inst = s["config"]["instruments"]
-            self._res = inst["reel_circumference_m"] / inst["encoder_counts_per_rev"]
-            self._fs = inst["sample_rate_hz"]
+        if new_trial and self.input == "encoder" and s.get("k_device0") is not None:
+            raw, self._raw = list(self._raw), deque(maxlen=2000)
+            for kd, x in raw:  # samples that came before their trial's start state
+                self._encoder_sample(kd, x)
 
     def _on_encoder(self, msg) -> None:
         s = self._state
-        if s is None or s["mode"] == "isometric" or s.get("k_device0") is None:
+        if s is None:
             return
         ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        kd = (ns - s["epoch_ns"]) // 1_000_000
-        k = kd - s["k_device0"]
-        if k < 0:
-            return  # before the current trial (or its start state not here yet)
-        self._feed(s["trial"], kd, k, msg.position[0], None)
+        self._encoder_sample((ns - s["epoch_ns"]) // 1_000_000, msg.position[0])
+
+    def _encoder_sample(self, kd: int, x: float) -> None:
+        s = self._state
+        k0 = s.get("k_device0")
+        if s["mode"] == "isometric":
+            return
+        if k0 is None or kd < k0 or (s["plan"] and kd - k0 >= s["plan"]["n_samples"]):
+            self._raw.append((kd, x))  # not (yet) known to belong to a trial
+            return
+        k = kd - k0
+        ph, since = phase_at(k, s["mode"], s["events"])
+        self._feed(s["trial"], s["plan"]["n_samples"], kd, k, x, ph, since)
 
     def _on_samples(self, msg) -> None:
         s = self._state
-        if s is None:
+        if s is None or s["mode"] == "isometric":
             return
         d = msg.layout.dim
         names, rows = rows_from_batch(d[1].label, d[0].size, d[1].size, msg.data)
         i = {n: names.index(n) for n in ("k_device", "trial", "k", "encoder_counts", "phase")}
-        codes = {v: p for p, v in self._c.phase_codes.items()}
+        n = s["plan"]["n_samples"] if s["plan"] else None
         for r in rows:
-            if s["mode"] == "isometric":
-                return
-            self._feed(int(r[i["trial"]]), int(r[i["k_device"]]), int(r[i["k"]]),
-                       r[i["encoder_counts"]] * self._res, codes[int(r[i["phase"]])])
+            trial, k = int(r[i["trial"]]), int(r[i["k"]])
+            ph = self._codes[int(r[i["phase"]])]
+            if trial != self._trial or ph != self._ph_last:
+                self._since = k if ph == _FREE else None
+            self._ph_last = ph
+            self._feed(trial, n if trial == s["trial"] else None, int(r[i["k_device"]]), k,
+                       r[i["encoder_counts"]] * self._res, ph, self._since)
 
     # --------------------------------------------------------------- estimation --
-    def _feed(self, trial: int, kd: int, k: int, x: float, phase: str | None) -> None:
-        if trial != self._trial or self._last_kd is None or kd != self._last_kd + 1:
-            if self._trial == trial and self._last_kd is not None and kd > self._last_kd + 1:
-                self.gaps += 1  # a lost sample: restart the estimate (no interpolation)
-            elif self._last_kd is not None and kd <= self._last_kd and trial == self._trial:
-                return  # duplicate / out of order
-            self._est = self._factory(self._fs, self._res)
-            self.lag_samples = int(self._est.lag_samples)
-            self._history.clear()
-            self._trial = trial
+    def _feed(self, trial: int, n: int | None, kd: int, k: int, x: float, phase: str,
+              since: int | None) -> None:
+        """One encoder sample into the online estimator; publishes the estimate that
+        comes out (for the sample lag_samples back) and, at the trial's last sample or a
+        gap, the remaining ones (the smoother's flush)."""
+        if trial != self._trial:
+            self._flush()
+            self._trial, self._n = trial, n
+        elif self._last_kd is not None and kd <= self._last_kd:
+            return  # duplicate / out of order
+        elif self._last_kd is not None and kd != self._last_kd + 1:
+            self.gaps += 1  # a lost sample: end this record, restart (no interpolation)
+            self._flush()
+        if self._n is None:
+            self._n = n
         self._last_kd = kd
-        self._history.append((kd, k, phase))
+        self._fed.append((kd, k, phase, since))
         out = self._est.update(x)
-        if out is None:
-            return
-        _, v, a = out
-        lag = self.lag_samples
-        if len(self._history) <= lag:
-            return
-        kd_e, k_e, ph = self._history[-1 - lag]
-        self._publish(kd_e, k_e, ph, float(v), float(a))
+        if out is not None:
+            self._publish(self._fed.popleft(), out)
+        if self._n is not None and k == self._n - 1:
+            self._flush()
 
-    def _publish(self, kd: int, k: int, phase: str | None, v: float, a: float) -> None:
+    def _flush(self) -> None:
+        for est in self._est.flush():  # resets the estimator
+            self._publish(self._fed.popleft(), est)
+        self._fed.clear()
+        self._last_kd = None
+
+    def _publish(self, sample: tuple, est: tuple) -> None:
+        kd, k, phase, since = sample
+        _, v, a = est
         s = self._state
         ns = s["epoch_ns"] + kd * 1_000_000
         sec, nsec = ns // 1_000_000_000, ns % 1_000_000_000
-        if phase is None:
-            phase = phase_at(k, s["mode"], s["events"]) if s["trial"] == self._trial else None
-        m = s["load_kg"]
-        g = s["config"]["g_m_per_s2"]
-        f = m * (g + a) if (phase == _FREE and m is not None) else math.nan
+        valid = (phase == _FREE and since is not None and s["load_kg"] is not None
+                 and (k - since) / self._fs >= self.settle_s - 1e-12)
+        f = (force_from_motion(s["load_kg"], a, s["config"]["g_m_per_s2"]) if valid
+             else math.nan)
         for msg in (self._mv, self._ma, self._mf):
             msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
-        self._mv.twist.linear.z = v
-        self._ma.accel.linear.z = a
-        self._mf.wrench.force.x = f
+        self._mv.twist.linear.z = float(v)
+        self._ma.accel.linear.z = float(a)
+        self._mf.wrench.force.x = float(f)
         self._pub_v.publish(self._mv)
         self._pub_a.publish(self._ma)
         self._pub_f.publish(self._mf)
