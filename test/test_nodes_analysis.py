@@ -141,7 +141,8 @@ def test_online_estimate_matches_offline_smoothing(bench, mode, load, input_):
     np.testing.assert_array_equal(stamps, tab["k_device"].astype(np.int64) * 1_000_000)
     assert an.lag_samples == an._est.lag_samples > 0
     x = tab["encoder_counts"] * (0.1 / 20000)
-    off = smooth_record(tab["time_s"], x, lam=an._est.lam, locate_onset=False)
+    off = smooth_record(tab["time_s"], x, method="fixed", lam=an._est.lam,
+                        locate_onset=False)
     assert len(off.segments) == 1 and off.segments[0].moving
     vmax = np.abs(off.velocity_m_per_s).max()
     amax = np.abs(off.acceleration_m_per_s2).max()
@@ -232,7 +233,8 @@ def test_encoder_input_lost_sample_restarts_the_estimate(bench):
     assert an.gaps == 1 and stamps.size == 499
     ks = (stamps - epoch) // 1_000_000 - k0
     np.testing.assert_array_equal(ks, np.delete(np.arange(500), drop))
-    off = smooth_record(ref.time_s[:drop], x[:drop], lam=an._est.lam, locate_onset=False)
+    off = smooth_record(ref.time_s[:drop], x[:drop], method="fixed", lam=an._est.lam,
+                        locate_onset=False)
     vmax = np.abs(off.velocity_m_per_s).max()
     assert np.abs(v[:drop] - off.velocity_m_per_s).max() <= 5e-3 * vmax
     # validity from the state's timeline: NaN before lift-off + settle
@@ -248,3 +250,20 @@ def test_phase_timeline():
     assert phase_at(360, "quick_release", ev) == ("resting", None)
     assert phase_at(450, "quick_release", ev) == ("free", 400)
     assert phase_at(5, "concentric", ev[:1]) == ("resting", None)
+
+
+@pytest.mark.parametrize("input_", ["encoder", "samples"])
+def test_analysis_endpoints_match_the_contract(bench, input_):
+    bench.add(AnalysisNode(context=bench.ctx, parameter_overrides=[Parameter("input", value=input_)]))
+    spec = C.nodes["rig_analysis"]
+    want_pub = {"/rig_analysis/" + e["topic"][2:]: e["type"] for e in spec["publishers"].values()}
+    want_sub = {e["topic"]: e["type"] for k, e in spec["subscriptions"].items()
+                if k in ("state", input_)}
+    assert bench.spin_until(lambda: set(want_pub) <= set(dict(
+        bench.node.get_publisher_names_and_types_by_node("rig_analysis", "/"))), 5.0)
+    pubs = dict(bench.node.get_publisher_names_and_types_by_node("rig_analysis", "/"))
+    subs = dict(bench.node.get_subscriber_names_and_types_by_node("rig_analysis", "/"))
+    for name, typ in want_pub.items():
+        assert pubs[name] == [typ]
+    assert {k: v for k, v in subs.items() if k != "/parameter_events"} == \
+        {k: [v] for k, v in want_sub.items()}
