@@ -4,9 +4,8 @@ The YAML file is the single source of every topic, service and parameter name, R
 QoS profile and batch column layout; the nodes create their endpoints through
 :class:`Contract` and the tests compare the running graph against it.
 
-Importing this module does not import rclpy (the pure helpers in
-``hill_rig_ros.protocol`` use the column layout); ``qos()`` and ``msg_type()`` import
-rclpy / the message packages when called.
+Importing this module does not import rclpy (tests of the contract run without ROS);
+``qos()`` and ``msg_type()`` import rclpy / the message packages when called.
 """
 from __future__ import annotations
 
@@ -19,8 +18,7 @@ from typing import Any, Mapping
 
 import yaml
 
-__all__ = ["Contract", "contract", "contract_path", "PHASE_CODES", "SAMPLE_COLUMNS",
-           "STATE_COLUMNS", "sample_columns"]
+__all__ = ["Contract", "contract", "contract_path", "resolve", "sample_columns"]
 
 _FORMAT = "hill-rig-interfaces/1"
 _ENV = "HILL_RIG_MSG_DEFS"
@@ -184,12 +182,3 @@ def sample_columns(with_states: bool = False) -> tuple[str, ...]:
     c = contract()
     return c.sample_columns + (c.state_columns if with_states else ())
 
-
-def __getattr__(name: str):  # lazy module constants, so import never reads files
-    if name == "SAMPLE_COLUMNS":
-        return contract().sample_columns
-    if name == "STATE_COLUMNS":
-        return contract().state_columns
-    if name == "PHASE_CODES":
-        return contract().phase_codes
-    raise AttributeError(name)
