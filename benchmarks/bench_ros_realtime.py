@@ -120,6 +120,8 @@ def main() -> int:
             sub_prio = f"SCHED_FIFO {opts.rt_priority - 1}"
         except (PermissionError, OSError) as exc:
             sub_prio = f"normal ({exc})"
+    import gc
+    gc.freeze()  # a full collection here takes ~60 ms: a real-time consumer avoids it
     t_launch = time.monotonic()
     try:
         while not (stamps["force"] and stamps["encoder"]):

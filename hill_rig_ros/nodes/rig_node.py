@@ -26,6 +26,7 @@ import ctypes
 import ctypes.util
 import dataclasses
 import errno
+import gc
 import json
 import math
 import os
@@ -462,6 +463,9 @@ class RigNode(Node):
             except (PermissionError, OSError, AttributeError) as exc:
                 self.get_logger().warning(f"rt_priority {prio} not granted ({exc}); "
                                           "the device loop runs with normal scheduling")
+        # A full collection of the interpreter's ~1e5 objects (numba, numpy, rclpy) takes
+        # ~60 ms; freezing them leaves the collector only what the loop allocates.
+        gc.freeze()
         t0 = time.monotonic_ns()
         self._wall_t0 = t0
         n = 0  # paced ticks since t0
@@ -802,6 +806,14 @@ def main(args=None) -> int:
     rc = 0
     try:
         node = RigNode()
+        prio = int(node.get_parameter("rt_priority").value)
+        if prio > 1 and node.realtime_factor > 0:
+            # the executor thread too (below the loop): holding the GIL it must not be
+            # preempted by ordinary processes while the loop waits for it
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio - 1))
+            except (PermissionError, OSError):
+                pass
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
