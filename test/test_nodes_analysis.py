@@ -143,7 +143,7 @@ def test_online_estimate_matches_offline_smoothing(bench, mode, load, input_):
     x = tab["encoder_counts"] * (0.1 / 20000)
     off = smooth_record(tab["time_s"], x, method="fixed", lam=an._est.lam,
                         locate_onset=False)
-    assert len(off.segments) == 1 and off.segments[0].moving
+    assert len(off.segments) == 1 and off.in_motion[-1]  # one motion segment to the end
     vmax = np.abs(off.velocity_m_per_s).max()
     amax = np.abs(off.acceleration_m_per_s2).max()
     assert vmax > 0.05  # a real contraction
