@@ -89,7 +89,7 @@ def _feature_errors(trials, pr, lr: LooResult, data_f) -> dict[str, list[float]]
             p = preds.get(pr.trial_condition[i])
             if p is None or not p.ok:
                 continue
-            mf = D.model_features(t, p)
+            mf = D.model_features(t, p, smooth=False)
             for name, dv in data_f[t.name].values.items():
                 mv = mf.values.get(name, float("nan"))
                 if math.isfinite(dv) and math.isfinite(mv):

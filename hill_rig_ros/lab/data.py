@@ -91,6 +91,7 @@ class LabTrial:
     encoder_resolution_m: float = 5e-6
     window: tuple[float, float] = (0.0, 0.0)
     residual_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    smoothing: dict = field(default_factory=dict)
 
     @property
     def group(self) -> str:
@@ -125,70 +126,62 @@ class LabTrial:
         return min(self.duration_s, self.window[1] + 2.0 / self.sample_rate_hz)
 
 
-# ---- smoothing --------------------------------------------------------------------------
+# ---- smoothing ----------------------------------------------------------------------
 def _savgol_fallback(x: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
-    """Quintic Savitzky-Golay, 41 samples: passband >> 30 Hz, used only when the
-    analysis package is not installed."""
+    """Quintic Savitzky-Golay, 41 samples (passband >> 30 Hz): used only when the
+    analysis package is missing or fails on a record."""
     from scipy.signal import savgol_filter
-    w = 41 if x.size >= 41 else (x.size // 2) * 2 - 1
+    w = 41 if x.size >= 41 else max(7, (x.size // 2) * 2 - 1)
+    if x.size < w:
+        return np.gradient(x) * fs, np.zeros_like(x)
     v = savgol_filter(x, w, 5, deriv=1, delta=1.0 / fs, mode="interp")
     a = savgol_filter(x, w, 5, deriv=2, delta=1.0 / fs, mode="interp")
     return v, a
 
 
-def _analysis_smoother():
-    try:
-        from ..analysis import smoothing  # noqa: F401
-    except Exception:  # pragma: no cover - depends on what is installed
-        return None
-    return smoothing
+SMOOTHER = "hill_rig_ros.analysis.smoothing.smooth_encoder"
 
 
-SMOOTHER = "savgol-fallback"
-
-
-def smooth_position(position_m: np.ndarray, sample_rate_hz: float,
-                    resolution_m: float, start_index: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def smooth_position(position_m: np.ndarray, sample_rate_hz: float, resolution_m: float,
+                    start_index: int = 0, onset_s: float | None = None,
+                    lam: float | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Velocity (m/s) and acceleration (m/s^2) of an encoder position record.
 
-    Uses the offline smoother of ``hill_rig_ros.analysis.smoothing`` when that package is
-    present, else a quintic Savitzky-Golay filter. Samples before ``start_index``
-    (load at rest or held) are set to zero: the load provably does not move there, and
-    smoothing across the start would smear the jump in acceleration.
+    The offline smoother of ``hill_rig_ros.analysis.smoothing`` (penalised spline, lam
+    by UBRE from the quantisation SD, onset located between samples) runs on the record
+    from ``start_index`` (stimulation onset or release: the load provably rests before);
+    ``onset_s`` passes a known onset (the release instant), ``lam`` a fixed smoothing.
+    Samples before ``start_index`` are zero. Returns (velocity, acceleration, info) with
+    info = {"method", "lam", "onset_s"}; the method is a quintic Savitzky-Golay filter
+    when the analysis package is missing or fails on the record (info says so).
     """
     x = np.asarray(position_m, dtype=float)
     v = np.zeros_like(x)
     a = np.zeros_like(x)
     seg = x[start_index:]
+    info = {"method": "none", "lam": None, "onset_s": None}
     if seg.size < 8:
-        return v, a
-    sm = _analysis_smoother()
-    vs = as_ = None
-    if sm is not None:
-        vs, as_ = _call_analysis_smoother(sm, seg, sample_rate_hz, resolution_m)
-    if vs is None:
+        return v, a, info
+    t0 = start_index / sample_rate_hz
+    try:
+        from ..analysis.smoothing import smooth_encoder
+        kw = {}
+        if onset_s is not None:
+            kw["onset_s"] = float(onset_s)
+        if lam is not None:
+            kw["lam"] = float(lam)
+        out = smooth_encoder(seg, sample_rate_hz, resolution_m, t0_s=t0, **kw)
+        vs, as_ = np.asarray(out.velocity_m_per_s, float), np.asarray(out.acceleration_m_per_s2, float)
+        segs = list(getattr(out, "segments", ()))
+        first = segs[0] if segs else None
+        info = {"method": SMOOTHER + (f" ({getattr(first, 'method', '')})" if first is not None else ""),
+                "lam": getattr(first, "lam", None), "onset_s": getattr(first, "onset_s", None)}
+    except Exception as exc:  # noqa: BLE001 - ImportError, or a record the spline cannot take
         vs, as_ = _savgol_fallback(seg, sample_rate_hz)
+        info = {"method": f"savgol-fallback ({type(exc).__name__}: {exc})", "lam": None, "onset_s": None}
     v[start_index:] = vs
     a[start_index:] = as_
-    return v, a
-
-
-def _call_analysis_smoother(sm, seg, fs, resolution_m):
-    """Adapter to the analysis package's offline smoother (its API is defined there)."""
-    fn = getattr(sm, "smooth_encoder", None) or getattr(sm, "smooth_position", None)
-    if fn is None:
-        return None, None
-    try:
-        out = fn(seg, sample_rate_hz=fs, resolution_m=resolution_m)
-    except TypeError:
-        return None, None
-    vel = getattr(out, "velocity_m_per_s", None)
-    acc = getattr(out, "acceleration_m_per_s2", None)
-    if vel is None and isinstance(out, tuple) and len(out) >= 3:
-        vel, acc = out[1], out[2]
-    if vel is None:
-        return None, None
-    return np.asarray(vel, float), np.asarray(acc, float)
+    return v, a, info
 
 
 # ---- reading ----------------------------------------------------------------------------
@@ -249,8 +242,9 @@ def load_dataset(directory: str | Path, windows: Windows | None = None,
             lt.position_m = tr.position_m.astype(float)
             lt.sigma_position_m = res_m / math.sqrt(12.0)
             start = int(round(lt.motion_start_s * fs))
-            lt.velocity_m_per_s, lt.acceleration_m_per_s2 = smooth_position(
-                lt.position_m, fs, res_m, start_index=start)
+            lt.velocity_m_per_s, lt.acceleration_m_per_s2, lt.smoothing = smooth_position(
+                lt.position_m, fs, res_m, start_index=start,
+                onset_s=lt.release_s if tr.mode == "quick_release" else None)
             if tr.mode == "concentric":
                 t1 = lt.stim_on_s + windows.concentric_s
             else:
@@ -276,6 +270,11 @@ def _velocity_noise(lt: LabTrial) -> float:
         return float("nan")
     rng = np.random.default_rng(12345)
     noise = rng.normal(0.0, lt.sigma_position_m, n)
-    v, _ = smooth_position(noise, lt.sample_rate_hz, lt.encoder_resolution_m)
+    try:
+        from ..analysis.smoothing import smooth_encoder
+        v = np.asarray(smooth_encoder(noise, lt.sample_rate_hz, lt.encoder_resolution_m,
+                                      start="free").velocity_m_per_s)
+    except Exception:  # noqa: BLE001 - analysis package missing or failing
+        v, _ = _savgol_fallback(noise, lt.sample_rate_hz)
     m = n // 10
     return float(np.std(v[m:n - m]))

@@ -2,8 +2,16 @@
 
 For every trial the same extractors (``features``) run on the measured signal and on the
 model's *predicted measurement*: the model's load height read through the encoder's
-quantisation and the same smoother as the data, or its MTC tension for the transducer.
-The extractors' biases therefore cancel in the comparison.
+quantisation and smoothed by the same smoother as the data (with the model's own onset
+given, which makes it ~15x cheaper than locating it), or its MTC tension for the
+transducer. The extractors' and the smoother's biases (e.g. ~1 mm/s on the sharp peak
+of a light-load quick release) therefore cancel in the comparison.
+
+Feature SDs: data features from their extractor (fit covariance, noise propagation);
+model features from the parameter uncertainty, by simulating a few parameter sets drawn
+from the fit's Gauss-Newton covariance and taking the spread of their features (exact
+model velocity, no smoothing: a spread needs no bias correction), combined with the
+extractor's own SD.
 
 Feature SDs: data features from their extractor (fit covariance, noise propagation);
 model features from the parameter uncertainty, by simulating a few parameter sets drawn
@@ -38,6 +46,14 @@ FEATURE_UNITS = {
     "plateau_force_N": "N",
     "rise_time_s": "s",
     "residual_peak_hz": "Hz",
+}
+
+FEATURE_LABELS = {
+    "lift_off_latency_s": "lift-off latency", "peak_velocity_m_per_s": "peak velocity",
+    "oscillation_frequency_hz": "oscillation frequency", "damping_ratio": "damping ratio",
+    "oscillation_amplitude_m_per_s": "oscillation amplitude", "force_at_release_N": "force at release",
+    "passive_force_N": "passive force", "plateau_force_N": "plateau force", "rise_time_s": "rise time",
+    "residual_peak_hz": "residual peak",
 }
 
 
@@ -79,9 +95,11 @@ class Discrepancy:
         return d
 
 
-def predicted_signals(t: LabTrial, pred: Prediction) -> dict[str, np.ndarray]:
+def predicted_signals(t: LabTrial, pred: Prediction, smooth: bool = False) -> dict[str, np.ndarray]:
     """The model's predicted measurement of trial ``t``: quantised encoder position and its
-    smoothed velocity / acceleration (concentric, quick release) or force (isometric)."""
+    velocity (concentric, quick release) or force (isometric). ``smooth``: velocity from
+    the data's smoother applied to the quantised position (onset given: the model's
+    lift-off or the release), else the model's exact load velocity."""
     n = t.time_s.size
     if t.mode == "isometric":
         f = np.full(n, np.nan)
@@ -96,8 +114,15 @@ def predicted_signals(t: LabTrial, pred: Prediction) -> dict[str, np.ndarray]:
         h[m:] = h[m - 1]
     pos = np.floor(h / r + 0.5) * r
     start = int(round(t.motion_start_s * t.sample_rate_hz))
-    v, a = smooth_position(pos, t.sample_rate_hz, r, start_index=start)
-    return {"position_m": pos, "velocity_m_per_s": v, "acceleration_m_per_s2": a, "height_m": h}
+    if smooth:
+        onset = t.release_s if t.mode == "quick_release" else pred.lift_off_time_s
+        v, _, _ = smooth_position(pos, t.sample_rate_hz, r, start_index=start, onset_s=onset)
+    else:
+        v = np.zeros(n)
+        pv = pred.velocity_m_per_s
+        v[:min(n, pv.size)] = pv[:n]
+        v[:start] = 0.0
+    return {"position_m": pos, "velocity_m_per_s": v, "height_m": h}
 
 
 def _motion_features(t: LabTrial, pos, vel, init=None, osc_window_s: float = 0.3) -> TrialFeatures:
@@ -146,10 +171,12 @@ def trial_features(t: LabTrial) -> TrialFeatures:
     return _motion_features(t, t.position_m, t.velocity_m_per_s)
 
 
-def model_features(t: LabTrial, pred: Prediction, init: tuple[float, float] | None = None) -> TrialFeatures:
+def model_features(t: LabTrial, pred: Prediction, init: tuple[float, float] | None = None,
+                   smooth: bool = True) -> TrialFeatures:
     """Features of the model's predicted measurement of trial ``t`` (``init`` warm-starts
-    the oscillation fit, e.g. for parameter draws around a fitted model)."""
-    sig = predicted_signals(t, pred)
+    the oscillation fit, e.g. for parameter draws around a fitted model; ``smooth`` as in
+    ``predicted_signals``)."""
+    sig = predicted_signals(t, pred, smooth=smooth and t.mode != "isometric")
     if t.mode == "isometric":
         out = TrialFeatures()
         iso = F.isometric_features(t.time_s, np.nan_to_num(sig["force_N"]), t.stim_on_s,
@@ -218,7 +245,7 @@ def compare(trials: Sequence[LabTrial], fitres: FitResult, extended: FitResult |
         mf = model_features(t, preds[c])
         ef = model_features(t, ext_preds[c]) if ext_preds is not None else None
         init = None if mf.oscillation is None else (mf.oscillation.frequency_hz, mf.oscillation.damping_ratio)
-        mc = [model_features(t, d[c], init) for d in draws]
+        mc = [model_features(t, d[c], init, smooth=False) for d in draws]
         data_f[t.name] = df
         model_f[t.name] = mf
         for name, dv in df.values.items():
@@ -277,8 +304,10 @@ def findings(trials: Sequence[LabTrial], discrepancies: Sequence[Discrepancy], d
         zz = dsc.z
         if math.isfinite(zz) and abs(zz) > z_limit:
             t = by_name[dsc.trial]
-            lines.append((abs(zz), f"{t.label}: {dsc.feature.replace('_', ' ')} model {_fmt(dsc.model, dsc.unit)}"
+            lines.append((abs(zz), f"{t.label}: {FEATURE_LABELS.get(dsc.feature, dsc.feature)} model {_fmt(dsc.model, dsc.unit)}"
                                    f" vs data {_fmt(dsc.data, dsc.unit)} ± {_fmt(dsc.data_sd, dsc.unit)}"
                                    f" ({zz:+.0f} SD)"))
-    lines.sort(key=lambda x: -x[0])
-    return [s for _, s in lines[:max_items]]
+    # the eigenoscillation first (the paper's story, Sect. 3.2.3), then by significance
+    osc = [x for x in lines if "oscillat" in x[1] and ("zeta" in x[1])]
+    rest = sorted((x for x in lines if x not in osc), key=lambda x: -x[0])
+    return [s for _, s in (osc[:max_items // 2] + rest)[:max_items]]

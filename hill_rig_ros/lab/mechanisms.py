@@ -111,22 +111,25 @@ def _ps(path, unit, lo, hi, log=False, doc=""):
 
 
 #: Base-model parameters the lab knows bounds for (physiological ranges for a small
-#: mammalian MTC, wide around Table 2). The descending limb is kept wider than 0.08
-#: l_CE,opt with an exponent <= 6 and the PEE at >= 0.2 F_max at (1 + dW_des) l_CE,opt:
-#: beyond that corner a stretched CE can produce neither active nor passive force, and
-#: the core's integrator was measured to crawl there (15 million rejected steps, 55 s
-#: for one 0.7 s isometric trial at dW_des = 0.05, nu_CE_des = 8, F_PEE = 0.1).
+#: mammalian MTC, wide around Table 2). The descending limb is kept wider than 0.1
+#: l_CE,opt with an exponent <= 5, the PEE at >= 0.3 F_max at (1 + dW_des) l_CE,opt and
+#: its rest length at <= 0.98 l_CE,opt (so 1 + dW_des - L_PEE0 >= 0.12, Eq. 14): in the
+#: corners beyond, a stretched CE meets either almost no force (and runs into the stiff
+#: eccentric branch) or an almost rigid PEE, and the core's integrator was measured to
+#: crawl there (one 0.7 s isometric trial at 1.08 l_m,0: 55 s at dW_des = 0.05,
+#: nu_CE_des = 8, F_PEE = 0.1; 44 s at dW_des = 0.08, L_PEE0 = 1.05, nu_PEE = 1.2;
+#: 29 s at dW_des = 0.08, nu_CE_des = 6, F_PEE = 0.2 - millions of rejected steps).
 BASE_PARAMETERS: dict[str, ParameterSpec] = {p.name: p for p in [
     _ps("muscle.F_max_N", "N", 10.0, 80.0, doc="maximum isometric force"),
     _ps("muscle.A_rel0", "1", 0.02, 1.0, log=True, doc="Hill A_rel,0 (Eq. 6)"),
     _ps("muscle.B_rel0_per_s", "1/s", 0.2, 20.0, log=True, doc="Hill B_rel,0 (Eq. 6)"),
-    _ps("muscle.dW_des", "1", 0.08, 0.6, doc="F_isom descending-limb width (Eq. 5)"),
-    _ps("muscle.nu_CE_des", "1", 1.0, 6.0, doc="F_isom descending-limb exponent (Eq. 5)"),
+    _ps("muscle.dW_des", "1", 0.1, 0.6, doc="F_isom descending-limb width (Eq. 5)"),
+    _ps("muscle.nu_CE_des", "1", 1.0, 5.0, doc="F_isom descending-limb exponent (Eq. 5)"),
     _ps("muscle.dW_asc", "1", 0.2, 1.5, doc="F_isom ascending-limb width (Eq. 5)"),
     _ps("muscle.nu_CE_asc", "1", 1.0, 8.0, doc="F_isom ascending-limb exponent (Eq. 5)"),
-    _ps("muscle.L_PEE0", "1", 0.6, 1.05, doc="PEE rest length / l_CE,opt (Eq. 14)"),
+    _ps("muscle.L_PEE0", "1", 0.6, 0.98, doc="PEE rest length / l_CE,opt (Eq. 14)"),
     _ps("muscle.nu_PEE", "1", 1.2, 5.0, doc="PEE exponent (Eq. 14)"),
-    _ps("muscle.F_PEE", "1", 0.2, 5.0, log=True, doc="PEE force factor (Eq. 14)"),
+    _ps("muscle.F_PEE", "1", 0.3, 5.0, log=True, doc="PEE force factor (Eq. 14)"),
     _ps("muscle.dU_SEE_nll", "1", 0.08, 0.5, doc="SEE relative stretch at the transition (Eq. 4)"),
     _ps("muscle.dU_SEE_l", "1", 0.03, 0.2, doc="SEE linear-part relative stretch (Eq. 4)"),
     _ps("muscle.dF_SEE0_N", "N", 20.0, 150.0, doc="SEE force at the transition (Eq. 4)"),

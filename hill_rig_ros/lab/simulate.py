@@ -64,10 +64,15 @@ class Prediction:
     force_N: np.ndarray
     lift_off_time_s: float | None = None
     error: str = ""
+    load_velocity_m_per_s: np.ndarray | None = None
 
     @property
     def velocity_m_per_s(self) -> np.ndarray:
-        """Load velocity (m/s, + up), central differences of the height."""
+        """Load velocity (m/s, + up): the core's -dl_m/dt where the path has no series
+        compliance (then the load moves with the MTC end), else central differences of
+        the height."""
+        if self.load_velocity_m_per_s is not None:
+            return self.load_velocity_m_per_s
         return np.gradient(self.height_m, self.time_s) if self.height_m.size > 1 else np.zeros(1)
 
     def measured(self, mode: str) -> np.ndarray:
@@ -113,7 +118,10 @@ def _simulate(spec: ModelSpec, cond: Condition) -> Prediction:
     h, f = r.height_m, r.f_mtc_N
     if not (np.all(np.isfinite(h)) and np.all(np.isfinite(f))):
         return Prediction(False, r.time_s, h, f, None, "non-finite model output")
-    return Prediction(True, r.time_s, h, f, r.lift_off_time_s)
+    v = None
+    if cond.mode != "isometric" and spec.extensions.series_compliance_m_per_N == 0.0:
+        v = -np.asarray(r.v_m_m_per_s, float)
+    return Prediction(True, r.time_s, h, f, r.lift_off_time_s, load_velocity_m_per_s=v)
 
 
 class Predictor:
