@@ -68,10 +68,11 @@ ONLINE_CUTOFF_HZ = 40.0
 
 _ORDERS = (2, 3, 4, 5)
 _STARTS = ("auto", "rest", "free")
-# lam search range as half-gain frequency in cycles per sample: 0.25 (little smoothing)
-# down to 0.01 (10 Hz at 1 kHz; larger lam loses the cubic null space to rounding).
+# lam range as half-gain frequency in cycles per sample: up to 0.25 (little smoothing),
+# down to a per-order minimum below which the normal equations lose precision (their
+# condition grows as lam; at the minimum the interior gain is still right to ~1e-5)
 _FC_MAX_PER_SAMPLE = 0.25
-_FC_MIN_PER_SAMPLE = 0.01
+_FC_MIN_PER_SAMPLE = {2: 0.001, 3: 0.004, 4: 0.01, 5: 0.03}
 
 
 # ------------------------------------------------------------------------ results --
@@ -161,6 +162,10 @@ def cutoff_to_lam(cutoff_hz: float, sample_rate_hz: float = 1000.0,
     if fc >= fs / 2:
         raise ValueError(f"cutoff_hz must be below the Nyquist frequency {fs / 2:g} Hz, got {cutoff_hz!r}")
     m = _order(penalty_order)
+    lo = _FC_MIN_PER_SAMPLE[m] * fs
+    if fc < lo * (1 - 1e-12):
+        raise ValueError(f"cutoff_hz must be >= {lo:g} Hz for penalty_order {m} at {fs:g} Hz "
+                         f"(stronger smoothing loses precision), got {cutoff_hz!r}")
     return float((2.0 * math.pi * fc / fs) ** (-2 * m))
 
 
@@ -289,6 +294,11 @@ class _PenalisedSpline:
     ``zero_left`` = p > 0 imposes x^(1..p)(ua) = 0 (p = 1: velocity zero at the onset),
     exactly, by merging the first p + 1 clamped coefficients (they are equal iff the first
     p derivatives vanish at the clamped end).
+
+    Fits remove the least-squares polynomial of the penalty's null space first (degree
+    < m, meeting the same zero conditions) and smooth only the remainder: the smoother
+    returns that polynomial unchanged, so this is the same spline, but the large lam of
+    strong smoothing no longer multiplies the rounding error of a large polynomial part.
     """
 
     def __init__(self, u: np.ndarray, m: int, ua: float | None = None, zero_left: int = 0):
@@ -326,7 +336,43 @@ class _PenalisedSpline:
         self.BT = (B @ T).tocsr()
         self.G = _band((self.BT.T @ self.BT).tocsr(), k)
         self.O = _band((T.T @ Om @ T).tocsr(), k)
+        # the penalty value as a sum of squares of the m-th derivative at the quadrature
+        # points (z^T O z cancels catastrophically when z has large smooth components)
+        self._pen_map = (sp.diags(np.sqrt(wq)) @ Wq @ Cm @ T).tocsr()
         self.n = len(u)
+        self.ua, self.span = ua, max(ub - ua, 1.0)
+        self.powers = [0] + list(range(zero_left + 1, m))
+        self.P = self._poly_basis(u)[0]
+
+    def _poly_basis(self, ue: np.ndarray) -> list:
+        """Null-space polynomials (and their 1st, 2nd derivatives, sample units) at ue."""
+        s = (np.maximum(ue, self.ua) - self.ua) / self.span
+        out = []
+        for d in range(3):
+            cols = []
+            for k in self.powers:
+                if k < d:
+                    cols.append(np.zeros_like(s))
+                else:
+                    c = math.factorial(k) / math.factorial(k - d) / self.span ** d
+                    cols.append(c * s ** (k - d))
+            out.append(np.column_stack(cols))
+        return out
+
+    def detrend(self, y: np.ndarray):
+        """(y minus its null-space LS polynomial, the polynomial's coefficients)."""
+        c = np.linalg.lstsq(self.P, y, rcond=None)[0]
+        return y - self.P @ c, c
+
+    def fit(self, y: np.ndarray, lam: float):
+        """Spline coefficients of the remainder and the polynomial coefficients."""
+        r, c = self.detrend(y)
+        return self.coefficients(r, lam), c
+
+    def evaluate(self, z: np.ndarray, c: np.ndarray, ue: np.ndarray):
+        """(x, x', x'') in sample-index units at ue of the fit (z, c)."""
+        P = self._poly_basis(ue)
+        return tuple(E @ z + Pd @ c for E, Pd in zip(self.eval_matrices(ue), P))
 
     # -- fitting --
     def _factor(self, lam: float) -> np.ndarray:
@@ -338,7 +384,8 @@ class _PenalisedSpline:
         return z
 
     def stats(self, y: np.ndarray, lam: float, need_trace: bool = True):
-        """(RSS, trace of the hat matrix, penalty value, z) at lam."""
+        """(RSS, trace of the hat matrix, penalty value, z of the detrended y) at lam."""
+        y = self.detrend(y)[0]
         cb = self._factor(lam)
         z = cho_solve_banded((cb, False), self.BT.T @ y)
         r = y - self.BT @ z
@@ -351,7 +398,8 @@ class _PenalisedSpline:
             tr = float(S[:, 0] @ G[k, :])
             for d in range(1, k + 1):
                 tr += 2.0 * float(S[:-d, d] @ G[k - d, d:])
-        pen = float(z @ _band_matvec(self.O, z))
+        d = self._pen_map @ z
+        pen = float(d @ d)
         return rss, tr, pen, z
 
     def eval_matrices(self, ue: np.ndarray) -> list:
@@ -368,22 +416,12 @@ class _PenalisedSpline:
         return BSpline(self.t, self.T @ z, self.k, extrapolate=False)
 
 
-def _band_matvec(ab: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """y = A x for symmetric A in upper band storage."""
-    b = ab.shape[0] - 1
-    y = ab[b] * x
-    for d in range(1, b + 1):
-        y[:-d] += ab[b - d, d:] * x[d:]
-        y[d:] += ab[b - d, d:] * x[:-d]
-    return y
-
-
 def _select_lam(ps: _PenalisedSpline, y: np.ndarray, criterion: str, sigma: float | None) -> float:
     """lam minimising GCV or UBRE, or solving RSS(lam) = N sigma^2 (discrepancy), over the
-    half-gain range 0.01..0.25 cycles per sample (log-spaced grid, then Brent)."""
+    half-gain range from the order's minimum to 0.25 cycles per sample (log grid + Brent)."""
     m, n = ps.m, len(y)
     lo = math.log((2 * math.pi * _FC_MAX_PER_SAMPLE) ** (-2 * m))
-    hi = math.log((2 * math.pi * _FC_MIN_PER_SAMPLE) ** (-2 * m))
+    hi = math.log((2 * math.pi * _FC_MIN_PER_SAMPLE[m]) ** (-2 * m))
     scale = float(np.std(y)) or 1.0  # criterion in units of the data spread (conditioning)
     yy = y / scale
     s2 = None if sigma is None else (sigma / scale) ** 2
@@ -564,16 +602,18 @@ def _adaptive(ps: _PenalisedSpline, y: np.ndarray, ue: np.ndarray, lams: list, s
     n = y.size
     rng = np.random.default_rng(20070101)
     eps = rng.standard_normal((n, probes)) * sigma
-    rhs = ps.BT.T @ np.column_stack([y, eps])
+    r, c = ps.detrend(y)
+    rhs = ps.BT.T @ np.column_stack([r, eps])
     E0, E1, E2 = ps.eval_matrices(ue)
+    P0, P1, P2 = (Pd @ c for Pd in ps._poly_basis(ue))
     X, V, A, N = [], [], [], []
     for lam in lams:
         cb = ps._factor(lam)
         Z = cho_solve_banded((cb, False), rhs)
-        X.append(E0 @ Z[:, 0])
-        V.append(E1 @ Z[:, 0])
+        X.append(E0 @ Z[:, 0] + P0)
+        V.append(E1 @ Z[:, 0] + P1)
         a = E2 @ Z
-        A.append(a[:, 0])
+        A.append(a[:, 0] + P2)
         N.append(a[:, 1:])
     J = len(lams)
     best = np.full(n, J - 1)
@@ -660,6 +700,7 @@ def smooth_record(t_s, position_m, noise_sd_m: float | None = None, *, start: st
         raise ValueError("give lam or cutoff_hz, not both")
     if lam is not None:
         lam_floor = _finite_positive("lam", lam, "(dimensionless)")
+        cutoff_to_lam(lam_to_cutoff(lam_floor, fs, m), fs, m)     # range check
     else:
         lam_floor = cutoff_to_lam(ONLINE_CUTOFF_HZ if cutoff_hz is None else cutoff_hz, fs, m)
     fc_floor = lam_to_cutoff(lam_floor, fs, m)
@@ -747,8 +788,7 @@ def smooth_record(t_s, position_m, noise_sd_m: float | None = None, *, start: st
         else:
             if method != "fixed":
                 lam_seg = _select_lam(ps, yy, method, sigma)
-            spl = ps.spline(ps.coefficients(yy, lam_seg))
-            xs, vs, as_ = spl(ue), spl.derivative(1)(ue), spl.derivative(2)(ue)
+            xs, vs, as_ = ps.evaluate(*ps.fit(yy, lam_seg), ue)
             fseg = np.full(uu.size, lam_to_cutoff(lam_seg, fs, m))
         resting = uu < ps.t[0]           # window samples before a located onset
         pos[i0:stop] = xs
@@ -791,10 +831,11 @@ def _hat_rows(n: int, m: int, lam: float, rows: Sequence[int], zero_left: int) -
     smoother on n equally spaced samples: array (3, len(rows), n)."""
     u = np.arange(n, dtype=np.float64)
     ps = _PenalisedSpline(u, m, zero_left=zero_left)
-    cb = ps._factor(lam)
-    Z = cho_solve_banded((cb, False), ps.BT.T.toarray())   # z for every unit data vector
+    Pinv = np.linalg.pinv(ps.P)                       # polynomial part of each unit vector
+    R = np.eye(n) - ps.P @ Pinv
+    Z = cho_solve_banded((ps._factor(lam), False), ps.BT.T @ R)
     ur = u[np.asarray(rows)]
-    return np.stack([E @ Z for E in ps.eval_matrices(ur)])
+    return np.stack([E @ Z + Pd @ Pinv for E, Pd in zip(ps.eval_matrices(ur), ps._poly_basis(ur))])
 
 
 def _moment_corrected(K: np.ndarray, degree: int) -> np.ndarray:
@@ -852,6 +893,7 @@ class OnlineSmoother:
             lam = cutoff_to_lam(ONLINE_CUTOFF_HZ if cutoff_hz is None else cutoff_hz,
                                 self.sample_rate_hz, m)
         self.lam = _finite_positive("lam", lam, "(dimensionless)")
+        cutoff_to_lam(lam_to_cutoff(self.lam, self.sample_rate_hz, m), self.sample_rate_hz, m)
         self.cutoff_hz = lam_to_cutoff(self.lam, self.sample_rate_hz, m)
         tol = _finite_positive("tail_tolerance", tail_tolerance, "(fraction)")
         if isinstance(min_rest_samples, bool) or not isinstance(min_rest_samples, (int, np.integer)) \
@@ -930,9 +972,8 @@ class OnlineSmoother:
             return
         u = np.arange(y.size, dtype=np.float64)
         ps = _PenalisedSpline(u, self.penalty_order, zero_left=zl)
-        spl = ps.spline(ps.coefficients(y, self.lam))
         sel = u[max(j0, pending_from) - j0:]
-        x, v, a = spl(sel), spl.derivative(1)(sel), spl.derivative(2)(sel)
+        x, v, a = ps.evaluate(*ps.fit(y, self.lam), sel)
         s = self._scale[:, 0]
         for i, j in enumerate(range(max(j0, pending_from), j1)):
             self._cache[j] = (float(x[i] * s[0]), float(v[i] * s[1]), float(a[i] * s[2]))
