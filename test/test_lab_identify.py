@@ -131,3 +131,30 @@ def test_unknown_free_parameter_is_a_value_error(clean_dataset):
 def test_empty_dataset_is_a_value_error(tmp_path):
     with pytest.raises(ValueError, match="no complete trials"):
         labdata.load_dataset(tmp_path)
+
+
+def test_a_stalled_simulation_is_stopped_and_counted(clean_dataset, monkeypatch):
+    # a parameter corner where the core crawls must not hold the lab: the worker running
+    # it is killed after its deadline and the prediction comes back as failed
+    import time
+    from hill_rig_ros.lab import simulate as S
+    real = S._simulate
+
+    def slow_for_isometric(spec, cond):
+        if cond.mode == "isometric" and cond.length_m > 0.066:
+            time.sleep(30.0)
+        return real(spec, cond)
+
+    monkeypatch.setattr(S, "_simulate", slow_for_isometric)  # forked workers inherit it
+    trials = labdata.load_dataset(clean_dataset)
+    t0 = time.monotonic()
+    with S.Predictor(trials, workers=2, per_sim_timeout_s=0.5, job_timeout_s=0.5) as pr:
+        preds = pr.predict(base_spec(load_config()))
+        stopped = pr.n_timeouts
+    elapsed = time.monotonic() - t0
+    assert elapsed < 10.0
+    assert stopped == 1
+    bad = [c for c, p in preds.items() if not p.ok]
+    assert len(bad) == 1 and pr.conditions[bad[0]].length_m > 0.066
+    assert "exceeded" in preds[bad[0]].error
+    assert all(p.ok for c, p in preds.items() if c != bad[0])

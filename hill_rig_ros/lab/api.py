@@ -236,6 +236,7 @@ def _analyze(dataset_dir: str | Path, params: str | Path | None = None, *, free:
             gain = _gain(trials, pr, base_c, ext_c, data_f)
         final = ext_c.fine if ext_c is not None else base_final
         n_sims = pr.n_simulations
+        n_timeouts = pr.n_timeouts
     ranking = []
     for name in rk.order:
         c = rk.candidates[name]
@@ -268,10 +269,13 @@ def _analyze(dataset_dir: str | Path, params: str | Path | None = None, *, free:
                      "parameters": {n: e.as_dict() for n, e in base_final.estimates.items()}},
         "extended_fit": (None if ext_c is None else
                          {"mechanism": cause, "cost_per_sample": _num(ext_c.fine.cost_per_sample)}),
-        "warnings": list(dict.fromkeys(base.warnings + base_final.warnings + (final.warnings if final else []))),
+        "warnings": list(dict.fromkeys(base.warnings + base_final.warnings + (final.warnings if final else [])
+                                       + ([f"{n_timeouts} simulations stalled in the core and were stopped "
+                                           f"(counted as failed predictions)"] if n_timeouts else []))),
         "notes": rk.notes,
         "causes_known": list(mechanism_names()),
-        "timing": {"seconds": round(time.perf_counter() - t_start, 2), "simulations": n_sims},
+        "timing": {"seconds": round(time.perf_counter() - t_start, 2), "simulations": n_sims,
+                   "simulations_stopped": n_timeouts},
     }
     if json_path is not None:
         p = Path(json_path)

@@ -7,15 +7,16 @@ instruments would read without noise: the load height (m, + up) for the encoder,
 MTC tension (N) for the transducer in isometric mode, with the transducer compliance
 recorded in the trial's metadata (it is part of the rig mechanics).
 
-Simulations run in a thread pool: the core's compiled trial loop releases the GIL
-(numba ``nogil``), so two cores give close to twice the throughput.
+Simulations run in worker processes (one job = one parameter set over its conditions),
+with deadlines: a simulation that stalls is stopped and counted as a failed prediction
+(the fit backs off) instead of holding the lab for minutes.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 import os
-from concurrent.futures import ThreadPoolExecutor
+import time
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -25,7 +26,7 @@ from ..model import Mode, TrialPlan, simulate_trial
 from .data import LabTrial
 from .mechanisms import ModelSpec
 
-__all__ = ["Condition", "Prediction", "Predictor", "conditions_of"]
+__all__ = ["Condition", "Prediction", "Predictor", "conditions_of", "FAILURES"]
 
 
 @dataclass(frozen=True)
@@ -124,24 +125,101 @@ def _simulate(spec: ModelSpec, cond: Condition) -> Prediction:
     return Prediction(True, r.time_s, h, f, r.lift_off_time_s, load_velocity_m_per_s=v)
 
 
-class Predictor:
-    """Predicts the conditions of a dataset for parameter sets, in parallel.
+#: conditions per worker job (trades IPC overhead against the cost of a stalled job)
+JOB_SIZE = 8
 
-    ``workers`` threads (default: the CPU count, at most 4). ``n_simulations`` counts
-    the core calls made, for the benchmarks.
+
+def _worker_main(conn, conditions) -> None:
+    """Worker process: simulate (job id, spec, condition indices) jobs until told to stop."""
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            return
+        if msg is None:
+            return
+        job, spec, cis = msg
+        conn.send((job, [(ci, _simulate(spec, conditions[ci])) for ci in cis]))
+
+
+class _Worker:
+    def __init__(self, ctx, conditions):
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_worker_main, args=(child, conditions), daemon=True)
+        self.proc.start()
+        child.close()
+        self.job = None          # (job id, spec, condition indices, deadline)
+
+    def kill(self) -> None:
+        try:
+            self.proc.kill()
+            self.proc.join(1.0)
+        except Exception:  # noqa: BLE001
+            pass
+        self.conn.close()
+
+    def stop(self) -> None:
+        try:
+            self.conn.send(None)
+            self.proc.join(2.0)
+        except Exception:  # noqa: BLE001
+            pass
+        if self.proc.is_alive():
+            self.kill()
+
+
+class Predictor:
+    """Predicts the conditions of a dataset for parameter sets, in parallel worker processes.
+
+    ``workers`` processes (default: the CPU count, at most 4; 0 = simulate in this
+    process, no time limit). Each job is one parameter set over a list of conditions.
+    A job that takes longer than ``job_timeout_s`` + ``per_sim_timeout_s`` per
+    simulation has its worker killed and restarted; its conditions are then re-run one
+    by one, and a single simulation that again exceeds ``per_sim_timeout_s`` is a
+    failed prediction. Why: in some corners of parameter space the core's integrator
+    crawls (millions of rejected steps; up to 90 s for one 0.7 s trial, measured), and
+    a fit must not wait for that. ``n_simulations`` counts the core calls, ``n_timeouts``
+    the simulations given up.
     """
 
-    def __init__(self, trials: Sequence[LabTrial], workers: int | None = None):
+    def __init__(self, trials: Sequence[LabTrial], workers: int | None = None,
+                 per_sim_timeout_s: float = 1.0, job_timeout_s: float = 2.0):
         self.trials = list(trials)
         self.conditions, self.trial_condition = conditions_of(self.trials)
-        self.workers = max(1, min(4, workers if workers is not None else (os.cpu_count() or 1)))
-        self._pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
+        n = workers if workers is not None else (os.cpu_count() or 1)
+        self.workers = max(0, min(4, int(n)))
+        self.per_sim_timeout_s = float(per_sim_timeout_s)
+        self.job_timeout_s = float(job_timeout_s)
         self.n_simulations = 0
+        self.n_timeouts = 0
+        self._pool: list[_Worker] = []
+        if self.workers > 0:
+            import multiprocessing as mp
+            self._ctx = mp.get_context("fork")
+            self._warm_up()
+            self._pool = [_Worker(self._ctx, self.conditions) for _ in range(self.workers)]
+
+    def _warm_up(self) -> None:
+        # compile / load the core's kernels once here, so that forked workers inherit them
+        from ..model import load_config
+        try:
+            cfg = load_config()
+        except Exception:  # noqa: BLE001 - no default parameter file: workers load themselves
+            return
+        from .mechanisms import base_spec
+        seen = set()
+        for c in self.conditions:
+            if c.mode in seen:
+                continue
+            seen.add(c.mode)
+            short = Condition(c.mode, c.load_kg, c.length_m, 0.0, 0.01, 1.0,
+                              0.005 if c.mode == "quick_release" else None, 0.01, c.transducer_compliance_m_per_N)
+            _simulate(base_spec(cfg), short)
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
+        for w in self._pool:
+            w.stop()
+        self._pool = []
 
     def __enter__(self):
         return self
@@ -149,27 +227,110 @@ class Predictor:
     def __exit__(self, *exc):
         self.close()
 
+    def __del__(self):  # pragma: no cover - safety net
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001
+            pass
+
     def conditions_for(self, trial_indices: Sequence[int] | None) -> list[int]:
         if trial_indices is None:
             return list(range(len(self.conditions)))
         return sorted({self.trial_condition[i] for i in trial_indices})
 
+    def _run_jobs(self, jobs: list[tuple[ModelSpec, list[int]]], per_sim: bool) -> list[dict[int, Prediction]]:
+        """Run (spec, condition indices) jobs on the worker processes with deadlines.
+
+        Two jobs are queued per worker so that it never waits for the parent; the
+        deadline runs for the job at the head of a worker's queue from the moment the
+        previous one came back.
+        """
+        from collections import deque
+        from multiprocessing.connection import wait
+        results: list[dict[int, Prediction]] = [dict() for _ in jobs]
+        pending = deque(range(len(jobs)))
+        retry: list[tuple[int, int]] = []      # (job, condition) to re-run alone
+        queues = {id(w): deque() for w in self._pool}
+
+        def budget(j):
+            n = len(jobs[j][1])
+            return self.per_sim_timeout_s * n if per_sim else self.job_timeout_s + self.per_sim_timeout_s * n
+
+        deadline: dict[int, float] = {}
+        while True:
+            for w in self._pool:
+                q = queues.setdefault(id(w), deque())
+                while len(q) < 2 and pending:
+                    j = pending.popleft()
+                    w.conn.send((j, jobs[j][0], jobs[j][1]))
+                    if not q:
+                        deadline[id(w)] = time.monotonic() + budget(j)
+                    q.append(j)
+            busy = [w for w in self._pool if queues[id(w)]]
+            if not busy:
+                break
+            timeout = max(0.0, min(deadline[id(w)] for w in busy) - time.monotonic())
+            ready = wait([w.conn for w in busy], timeout=timeout)
+            for w in busy:
+                q = queues[id(w)]
+                failed = False
+                if w.conn in ready:
+                    try:
+                        j, out = w.conn.recv()
+                        for ci, p in out:
+                            results[j][ci] = p
+                        q.popleft()
+                        if q:
+                            deadline[id(w)] = time.monotonic() + budget(q[0])
+                        continue
+                    except (EOFError, OSError):
+                        failed = True
+                if failed or time.monotonic() >= deadline[id(w)]:
+                    head = q.popleft()
+                    pending.extendleft(reversed(q))     # the queued rest goes to other workers
+                    idx = self._pool.index(w)
+                    w.kill()
+                    nw = _Worker(self._ctx, self.conditions)
+                    self._pool[idx] = nw
+                    queues.pop(id(w), None)
+                    deadline.pop(id(w), None)
+                    queues[id(nw)] = deque()
+                    if per_sim or len(jobs[head][1]) == 1:
+                        for ci in jobs[head][1]:
+                            if ci not in results[head]:
+                                self.n_timeouts += 1
+                                results[head][ci] = _timed_out(self.conditions[ci], self.per_sim_timeout_s)
+                    else:
+                        retry.extend((head, ci) for ci in jobs[head][1])
+        if retry:
+            single = [(jobs[j][0], [ci]) for j, ci in retry]
+            for (j, ci), res in zip(retry, self._run_jobs(single, per_sim=True)):
+                results[j][ci] = res[ci]
+        return results
+
     def predict_many(self, specs: Sequence[ModelSpec], conditions: Sequence[int] | None = None
                      ) -> list[dict[int, Prediction]]:
         """For each spec, {condition index: Prediction} over ``conditions`` (default all)."""
         conds = list(range(len(self.conditions))) if conditions is None else list(conditions)
-        tasks = [(si, ci) for si in range(len(specs)) for ci in conds]
-        # longest first: isometric trials are the slow ones
-        tasks.sort(key=lambda t: -self.conditions[t[1]].duration_s)
-        fn = lambda t: _simulate(specs[t[0]], self.conditions[t[1]])  # noqa: E731
-        if self._pool is not None and len(tasks) > 1:
-            results = list(self._pool.map(fn, tasks))
-        else:
-            results = [fn(t) for t in tasks]
-        self.n_simulations += len(tasks)
+        self.n_simulations += len(specs) * len(conds)
+        if not self._pool:
+            return [{ci: _simulate(sp, self.conditions[ci]) for ci in conds} for sp in specs]
+        # jobs of at most JOB_SIZE conditions (a stalled job costs at most its budget),
+        # at least one per worker; longest conditions first (isometric trials are slow)
+        order = sorted(conds, key=lambda ci: -self.conditions[ci].duration_s)
+        parts = max(math.ceil(len(order) / JOB_SIZE), 1 if len(specs) >= len(self._pool) else len(self._pool))
+        parts = min(parts, len(order))
+        jobs, owner = [], []
+        for si, sp in enumerate(specs):
+            for k in range(parts):
+                cis = order[k::parts]
+                if cis:
+                    jobs.append((sp, cis))
+                    owner.append(si)
+        res = self._run_jobs(jobs, per_sim=False)
         out: list[dict[int, Prediction]] = [dict() for _ in specs]
-        for (si, ci), p in zip(tasks, results):
-            out[si][ci] = p
+        for si, r in zip(owner, res):
+            out[si].update(r)
         return out
 
     def predict(self, spec: ModelSpec, conditions: Sequence[int] | None = None) -> dict[int, Prediction]:
@@ -179,9 +340,7 @@ class Predictor:
         return preds[self.trial_condition[trial_index]]
 
 
-def failed_penalty(n: int) -> np.ndarray:
-    """Residuals for a failed simulation: large, finite, so the optimiser backs off."""
-    return np.full(n, 1e4)
-
-
-__all__.append("failed_penalty")
+def _timed_out(cond: Condition, limit_s: float) -> Prediction:
+    n = int(round(cond.duration_s * 1000.0))
+    z = np.full(n, np.nan)
+    return Prediction(False, np.arange(n) * 1e-3, z, z, None, f"simulation exceeded {limit_s:g} s (stopped)")
