@@ -21,18 +21,25 @@ zero at a free record end, so acceleration *and* jerk stay free there (a natural
 forces a = 0 at the ends, a quintic forces jerk = 0), and in the interior it is a
 low-pass filter with gain 1 / (1 + (f / f_c)^(2m)): flat to within 0.4 % up to f_c / 2.
 
-lam is chosen per segment by GCV (noise unknown), by UBRE / Mallows' C_L (known noise SD,
-e.g. the encoder's quantisation SD r / sqrt(12) = 1.44 µm), by Reinsch's discrepancy
-principle RSS = N sigma^2 (over-smooths short bursts; kept for comparison), or given.
+Choice of lam (``method``). 'adaptive' (default): fits at half-gain frequencies 40 Hz *
+sqrt(2)^j up to fs / 4; at each sample the most smoothed fit whose acceleration agrees
+with every less smoothed one within 4 noise SDs (Lepski's method; the SDs are propagated
+exactly through each fit) is used. 40 Hz is a floor, not a target: it keeps the gain
+>= 0.996 at the rig's eigenfrequencies (<= 20 Hz), so smoothing can neither fake nor hide
+their damping, and higher bandwidth is taken only where the data demand it (the first
+ms after a light-load release). 'gcv', 'ubre' (Mallows' C_L with the known noise SD,
+e.g. the quantisation SD r / sqrt(12) = 1.44 µm) and 'discrepancy' (Reinsch's RSS =
+N sigma^2; over-smooths short bursts) choose one lam per segment; 'fixed' takes it given.
 
 Motion segments: a load resting on its support (or held by the electromagnet) reads a
 constant count. Such samples are not smoothed across: each segment of motion is smoothed
-on its own, starting at the onset with zero velocity (the load was at rest), its
-acceleration left free (it jumps at a release). The onset time is located between
-samples by minimising the penalised criterion (a lift-off shows in the counts only once
-the load has risen half a count, up to ~10 ms after it left the support at 1.8 kg), or is
-given (the release instant is known to the rig). Force from m (g + a) is valid only
-inside motion segments (``force_valid_mask``).
+on its own from its onset with zero velocity (the load was at rest), and at a lift-off
+also zero acceleration (the MTC force passes m g continuously), while at a release the
+acceleration is left free (it jumps). The onset time is located between samples by
+minimising the penalised criterion (a lift-off shows in the counts only once the load
+has risen half a count, ~9 ms after it left the support at 1.8 kg), or is given (the
+release instant is known to the rig). Force from m (g + a) is valid only inside motion
+segments (``force_valid_mask``).
 
 Pure numpy/scipy; no ROS import.
 """
@@ -589,20 +596,35 @@ def _ladder(floor_hz: float, top_hz: float) -> list:
 
 
 def _adaptive(ps: _PenalisedSpline, y: np.ndarray, ue: np.ndarray, lams: list, sigma: float,
-              kappa: float, window: int, spread: int, min_diff: float = 0.0, probes: int = 64):
+              kappa: float, window: int, spread: int, min_diff: float = 0.0,
+              step: float | None = None, probes: int = 64):
     """Pointwise choice among fixed-lam fits (Lepski's method on the acceleration).
 
     Level j (lam_j, decreasing = less smoothing) is accepted at a sample when its
     acceleration agrees with every less smoothed level j' > j within kappa times the SD of
-    their difference, both as RMS over +-``window`` samples; the most smoothed accepted
-    level is used there, after widening the choice of higher levels by +-``spread``
-    samples. The noise SDs are propagated exactly through each fit by seeded probes of
-    white noise of SD sigma (so the larger end variance of any smoother is accounted for).
-    Returns (x, x', x'', level) in sample-index units."""
+    their difference (and within ``min_diff``), both as RMS over +-``window`` samples; the
+    most smoothed accepted level is used there, after widening the choice of higher
+    levels by +-``spread`` samples. The noise SDs are propagated exactly through each fit
+    by seeded probes (so the larger end variance of any smoother is accounted for). For
+    encoder readings (``step``) the probes are the rounding errors of the most smoothed
+    fit itself at random sub-count phases (plus white noise for any SD above step /
+    sqrt(12)): rounding error is white only while the load moves fast; near a whole
+    number of counts per sample it is a slow saw-tooth, which white probes would take for
+    signal. Else white noise of SD sigma. Returns (x, x', x'', level), sample-index units."""
     n = y.size
     rng = np.random.default_rng(20070101)
-    eps = rng.standard_normal((n, probes)) * sigma
     r, c = ps.detrend(y)
+    if step is not None:
+        z0 = ps.coefficients(r, lams[0])
+        x0 = ps.BT @ z0 + ps.P @ c
+        phase = rng.uniform(-0.5 * step, 0.5 * step, probes)
+        shifted = x0[:, None] + phase[None, :]
+        eps = step * np.round(shifted / step) - shifted
+        extra = sigma * sigma - step * step / 12.0
+        if extra > 0:
+            eps += rng.standard_normal((n, probes)) * math.sqrt(extra)
+    else:
+        eps = rng.standard_normal((n, probes)) * sigma
     rhs = ps.BT.T @ np.column_stack([r, eps])
     E0, E1, E2 = ps.eval_matrices(ue)
     P0, P1, P2 = (Pd @ c for Pd in ps._poly_basis(ue))
@@ -731,12 +753,13 @@ def smooth_record(t_s, position_m, noise_sd_m: float | None = None, *, start: st
 
     u = (t - t[0]) / dt
     segs_idx = detect_motion(x, resolution_m, start=start, min_rest_samples=min_rest_samples)
+    steps = x / resolution_m
+    quantised = bool(np.all(np.abs(steps - np.round(steps)) <= 1e-6))   # encoder readings
     if sigma is None and method in ("adaptive", "ubre", "discrepancy"):
         moving = np.zeros(n, dtype=bool)
         for first, stop in segs_idx:
             moving[max(first - 1, 0):stop] = True
-        steps = x / resolution_m
-        if np.all(np.abs(steps - np.round(steps)) <= 1e-6):
+        if quantised:
             sigma = resolution_m / math.sqrt(12.0)   # encoder readings: quantisation noise
         else:
             sigma = _noise_sd_from_differences(x[moving]) or resolution_m / math.sqrt(12.0)
@@ -783,7 +806,8 @@ def smooth_record(t_s, position_m, noise_sd_m: float | None = None, *, start: st
         lam_seg = lam_floor
         if method == "adaptive":
             xs, vs, as_, lev = _adaptive(ps, yy, ue, levels, sigma, kappa, window=_LEPSKI_WINDOW,
-                                         spread=_LEPSKI_SPREAD, min_diff=_LEPSKI_MIN_DIFF * dt * dt)
+                                         spread=_LEPSKI_SPREAD, min_diff=_LEPSKI_MIN_DIFF * dt * dt,
+                                         step=resolution_m if quantised else None)
             fseg = np.array([lam_to_cutoff(levels[j], fs, m) for j in range(len(levels))])[lev]
         else:
             if method != "fixed":
