@@ -602,7 +602,8 @@ def _adaptive(ps: _PenalisedSpline, y: np.ndarray, ue: np.ndarray, lams: list, s
 
     Level j (lam_j, decreasing = less smoothing) is accepted at a sample when its
     acceleration agrees with every less smoothed level j' > j within kappa times the SD of
-    their difference (and within ``min_diff``), both as RMS over +-``window`` samples; the
+    their difference or sqrt(2) times its largest probe (and within ``min_diff``), both as
+    RMS over +-``window`` samples; the
     most smoothed accepted level is used there, after widening the choice of higher
     levels by +-``spread`` samples. The noise SDs are propagated exactly through each fit
     by seeded probes (so the larger end variance of any smoother is accounted for). For
@@ -644,8 +645,11 @@ def _adaptive(ps: _PenalisedSpline, y: np.ndarray, ue: np.ndarray, lams: list, s
         ok = np.ones(n, dtype=bool)
         for jp in range(j + 1, J):
             d2 = uniform_filter1d((A[j] - A[jp]) ** 2, w, mode="nearest")
-            v2 = uniform_filter1d(np.mean((N[j] - N[jp]) ** 2, axis=1), w, mode="nearest")
-            ok &= d2 <= np.maximum(kappa * kappa * v2, min_diff * min_diff)
+            p2 = uniform_filter1d((N[j] - N[jp]) ** 2, w, axis=0, mode="nearest")
+            # kappa SDs, but never less than twice the worst probe: rounding error near a
+            # turning point is mostly nil with a rare one-count jump (heavy-tailed)
+            lim = np.maximum(kappa * kappa * p2.mean(axis=1), _LEPSKI_PROBE_MAX * p2.max(axis=1))
+            ok &= d2 <= np.maximum(lim, min_diff * min_diff)
         best = np.where(ok, j, best)
     if spread > 0:
         best = maximum_filter1d(best, 2 * spread + 1, mode="nearest")
@@ -657,6 +661,7 @@ def _adaptive(ps: _PenalisedSpline, y: np.ndarray, ue: np.ndarray, lams: list, s
 _LEPSKI_WINDOW = 6
 _LEPSKI_SPREAD = 4
 _LEPSKI_MIN_DIFF = 0.05  # m/s^2
+_LEPSKI_PROBE_MAX = 2.0
 _ONSETS = ("auto", "lift_off", "release")
 _METHODS = ("adaptive", "gcv", "ubre", "discrepancy", "fixed")
 
