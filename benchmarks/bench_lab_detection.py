@@ -2,7 +2,7 @@
 """Model lab: confusion matrix, detection limits and false-alarm rate (issue 4, §8).
 
 Every run hides a mechanism in a simulated dataset (reduced protocol, through the
-instrument models, seeded), perturbs five base parameters of the truth by up to
+instrument models, seeded), perturbs seven base parameters of the truth by up to
 ``--perturb`` (default 5 %) so that the lab's parameter file is not the truth, hands the
 lab only the files and records the cause it names.
 
@@ -35,7 +35,7 @@ from hill_rig_ros.lab.dataset import make_dataset  # noqa: E402
 from hill_rig_ros.lab.mechanisms import MECHANISMS, NONE, mechanism_names  # noqa: E402
 from hill_rig_ros.model import load_config  # noqa: E402
 
-PERTURBED = ("F_max_N", "A_rel0", "B_rel0_per_s", "tau_q_s", "dU_SEE_nll")
+PERTURBED = ("F_max_N", "A_rel0", "B_rel0_per_s", "tau_q_s", "dU_SEE_nll", "dW_asc", "nu_PEE")
 FRACTIONS = (0.1, 0.25, 0.5, 1.0)
 
 

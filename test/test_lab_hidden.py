@@ -2,7 +2,7 @@
 
 Each case draws — seeded — the mechanism's magnitude from its physiological draw range
 (``Mechanism.draw``, chosen comfortably above the detection limits measured by
-benchmarks/bench_lab_detection.py) and perturbs five base parameters of the truth by up
+benchmarks/bench_lab_detection.py) and perturbs seven base parameters of the truth by up
 to ±5 % (so the lab's parameter file is not the truth), simulates the reduced protocol
 through the instrument models, and hands the lab only the directory. Required: the named
 cause is the hidden one, and the held-out gain is positive beyond the noise; the null
@@ -20,7 +20,7 @@ from hill_rig_ros.lab.dataset import make_dataset
 from hill_rig_ros.lab.mechanisms import MECHANISMS, NONE, mechanism_names
 from hill_rig_ros.model import load_config
 
-PERTURBED = ("F_max_N", "A_rel0", "B_rel0_per_s", "tau_q_s", "dU_SEE_nll")
+PERTURBED = ("F_max_N", "A_rel0", "B_rel0_per_s", "tau_q_s", "dU_SEE_nll", "dW_asc", "nu_PEE")
 CASES = [(NONE, 1)] + [(name, 20 + i) for i, name in enumerate(MECHANISMS)]
 
 

@@ -216,12 +216,13 @@ def _mc_predictions(fitres: FitResult, n_draws: int, seed: int = 0) -> list[dict
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     keep = s > s[0] * 1e-8
     rng = np.random.default_rng(seed)
-    specs = []
+    points = []
     for _ in range(n_draws):
         w = rng.standard_normal(int(keep.sum())) * math.sqrt(s2) / s[keep]
         dz = Vt[keep].T @ w
-        specs.append(prob.spec_at(np.clip(fitres.z + dz, 0.0, 1.0)))
-    return prob.predictor.predict_many(specs)
+        points.append(np.clip(fitres.z + dz, 0.0, 1.0))
+    return [p for p in prob.predict_at(points, range(len(prob.predictor.conditions)))
+            if all(x.ok for x in p.values())]
 
 
 def compare(trials: Sequence[LabTrial], fitres: FitResult, extended: FitResult | None = None,
@@ -274,8 +275,10 @@ def _fmt(x: float, unit: str) -> str:
 
 
 def findings(trials: Sequence[LabTrial], discrepancies: Sequence[Discrepancy], data_f, model_f,
-             z_limit: float = 3.0, max_items: int = 12) -> list[str]:
-    """Findings in words and numbers, most significant first."""
+             z_limit: float = 5.0, rel_limit: float = 0.005, max_items: int = 12) -> list[str]:
+    """Findings in words and numbers, the eigenoscillation first, then most significant
+    first. A discrepancy is a finding when it exceeds ``z_limit`` SDs (5: a protocol has
+    ~35-250 features, so 3 SDs would report chance) and ``rel_limit`` of the value."""
     by_name = {t.name: t for t in trials}
     lines = []
     # the eigenoscillation story first: decay of the model's oscillation vs the data's
@@ -302,7 +305,8 @@ def findings(trials: Sequence[LabTrial], discrepancies: Sequence[Discrepancy], d
         if dsc.feature in ("damping_ratio",):
             continue
         zz = dsc.z
-        if math.isfinite(zz) and abs(zz) > z_limit:
+        rel = abs(dsc.model - dsc.data) / max(abs(dsc.data), 1e-12)
+        if math.isfinite(zz) and abs(zz) > z_limit and rel > rel_limit:
             t = by_name[dsc.trial]
             lines.append((abs(zz), f"{t.label}: {FEATURE_LABELS.get(dsc.feature, dsc.feature)} model {_fmt(dsc.model, dsc.unit)}"
                                    f" vs data {_fmt(dsc.data, dsc.unit)} ± {_fmt(dsc.data_sd, dsc.unit)}"

@@ -141,6 +141,7 @@ class FitProblem:
         return self.z_of({p.name: get_value(self.spec0, p.path) for p in self.free})
 
     def spec_at(self, z: np.ndarray) -> ModelSpec:
+        """The model at normalised parameters z (ValueError where the core rejects it)."""
         vals = self.values_of(z)
         return set_values(self.spec0, {p.path: vals[p.name] for p in self.free})
 
@@ -159,11 +160,40 @@ class FitProblem:
         parts = [self.trial_residual(i, preds[self.predictor.trial_condition[i]]) for i in trials]
         return np.concatenate(parts) if parts else np.zeros(0)
 
+    def _failed(self, msg: str) -> dict[int, Prediction]:
+        out = {}
+        for c in self.conditions:
+            n = int(round(self.predictor.conditions[c].duration_s * 1000.0))
+            nan = np.full(n, np.nan)
+            out[c] = Prediction(False, np.arange(n) * 1e-3, nan, nan, None, msg)
+        return out
+
+    def predict_at(self, zs: Sequence[np.ndarray], conditions: Sequence[int] | None = None
+                   ) -> list[dict[int, Prediction]]:
+        """Predictions at several points; a point the core rejects (e.g. nu_SEE < 1, a
+        relation between two parameters that the box bounds cannot exclude) is a failed
+        prediction, which the optimiser backs off from."""
+        conds = self.conditions if conditions is None else list(conditions)
+        specs, bad = [], {}
+        for k, z in enumerate(zs):
+            try:
+                specs.append(self.spec_at(z))
+            except ValueError as exc:
+                bad[k] = f"parameters rejected: {exc}"
+        preds = self.predictor.predict_many(specs, conds) if specs else []
+        out, it = [], iter(preds)
+        for k in range(len(zs)):
+            if k in bad:
+                out.append({c: v for c, v in self._failed(bad[k]).items() if c in conds})
+            else:
+                out.append(next(it))
+        return out
+
     def predictions(self, z: np.ndarray) -> dict[int, Prediction]:
         key = np.asarray(z, float).tobytes()
         if self._cache is not None and self._cache[0] == key:
             return self._cache[2]
-        preds = self.predictor.predict(self.spec_at(z), self.conditions)
+        preds = self.predict_at([z])[0]
         r = self.residual_from(preds)
         self._cache = (key, r, preds)
         return preds
@@ -182,14 +212,14 @@ class FitProblem:
         z = np.asarray(z, float)
         cols = list(range(len(self.free))) if columns is None else list(columns)
         r0 = self.residual_from(self.predictions(z))
-        specs, steps = [], []
+        points, steps = [], []
         for j in cols:
             h = FD_STEP if z[j] + FD_STEP <= 1.0 else -FD_STEP
             zz = z.copy()
             zz[j] += h
-            specs.append(self.spec_at(zz))
+            points.append(zz)
             steps.append(h)
-        preds = self.predictor.predict_many(specs, self.conditions)
+        preds = self.predict_at(points)
         self.last_jac_predictions = preds
         J = np.empty((r0.size, len(cols)))
         for c, (p, h) in enumerate(zip(preds, steps)):

@@ -25,7 +25,7 @@ from typing import Callable, Mapping
 from ..model import Activation, Config, Extensions, Variant
 
 __all__ = [
-    "ParameterSpec", "BASE_PARAMETERS", "DEFAULT_FREE", "SEE_LINEAR_PART", "ModelSpec",
+    "ParameterSpec", "BASE_PARAMETERS", "DEFAULT_FREE", "SEE_LINEAR_PART", "SCREEN_BASE", "ModelSpec",
     "MechanismParameter", "Mechanism", "MECHANISMS", "NONE", "mechanism_names",
     "base_spec", "get_value", "set_values", "parameter_spec",
 ]
@@ -151,6 +151,13 @@ DEFAULT_FREE: tuple[str, ...] = (
     "F_max_N", "A_rel0", "B_rel0_per_s", "dW_des", "nu_CE_des", "dW_asc", "nu_CE_asc",
     "L_PEE0", "nu_PEE", "F_PEE", "dU_SEE_nll", "dU_SEE_l", "tau_q_s")
 
+#: Base parameters every mechanism's screen refits with its own (the ones with the
+#: largest effect across modes: F_max from the isometric plateaus, the Hill constants
+#: from the concentric velocities, the SEE from the quick releases and oscillation
+#: frequencies, tau_q from the rises; Sect. 3.1). The shape parameters of F_isom and the
+#: PEE are left to the refinement. ``Mechanism.coupled`` adds mechanism-specific ones.
+SCREEN_BASE: tuple[str, ...] = ("F_max_N", "A_rel0", "B_rel0_per_s", "tau_q_s", "dU_SEE_nll", "dU_SEE_l")
+
 #: SEE parameters of Eq. 4 of which at most two combinations act below dF_SEE0_N.
 SEE_LINEAR_PART: tuple[str, ...] = ("dF_SEE0_N", "dU_SEE_nll", "dU_SEE_l")
 
@@ -190,7 +197,8 @@ class Mechanism:
     """A candidate model extension.
 
     ``variant`` / ``extensions`` say what the core must switch on; ``parameters`` are its
-    own; ``coupled`` the base parameters refitted with it; ``ignores`` base parameters
+    own; ``coupled`` base parameters refitted with it in the screen besides
+    ``SCREEN_BASE`` (those it is most likely to trade off against); ``ignores`` base parameters
     that have no effect once it is on (e.g. tau_q with Hatze activation); ``reduces_to``
     = (simpler mechanism, test on the fitted values and SDs, mapping of values) when a
     fitted special case makes the simpler one the honest answer.

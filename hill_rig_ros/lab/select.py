@@ -3,9 +3,9 @@
 Coarse to fine (docs/model-lab.md):
 
 1. **Screen.** Every mechanism of the library is fitted with its own parameters plus
-   the few base parameters it is coupled with (``Mechanism.coupled``), from the better
-   of two starts (the base fit, the parameter file) and a few starting values of its
-   own parameters. Cheap: a handful of Jacobian columns.
+   the key base parameters (``SCREEN_BASE``: F_max, A_rel0, B_rel0, tau_q, the SEE
+   shape) and its ``coupled`` ones, briefly from each of two starts (the base fit, the
+   parameter file), each with the best of a few starting values of its own parameters.
 2. **Refine.** The ``top`` best-screened mechanisms and ``none`` are refitted with all
    free base parameters plus their own, warm-started from the screen.
 3. **Leave one group out.** For each candidate and each group (one load: its
@@ -34,7 +34,7 @@ import numpy as np
 from scipy import optimize
 
 from .identify import FitProblem, FitResult, fit, free_specs
-from .mechanisms import MECHANISMS, NONE, ModelSpec, ParameterSpec, get_value, parameter_spec
+from .mechanisms import MECHANISMS, NONE, SCREEN_BASE, ModelSpec, ParameterSpec, get_value, parameter_spec
 from .simulate import Prediction, Predictor
 
 __all__ = ["Candidate", "Ranking", "screen", "refine", "loo", "rank", "LooResult"]
@@ -89,7 +89,9 @@ def _groups(predictor: Predictor, trials: Sequence[int]) -> dict[str, list[int]]
 def _mech_free(mech, base_free: Sequence[ParameterSpec], coupled_only: bool) -> list[ParameterSpec]:
     own = [p.spec for p in mech.parameters]
     if coupled_only:
-        base = [parameter_spec(n) for n in mech.coupled if n not in mech.ignores]
+        free_names = {p.name for p in base_free}
+        wanted = [n for n in SCREEN_BASE if n in free_names] + list(mech.coupled)
+        base = [parameter_spec(n) for n in dict.fromkeys(wanted) if n not in mech.ignores]
     else:
         base = [p for p in base_free if p.name not in mech.ignores]
     names = {p.name for p in own}
@@ -202,7 +204,7 @@ def simulate_loo(prob: FitProblem, lr: LooResult) -> LooResult:
     groups = _groups(pr, prob.fit_trials)
     total, n = 0.0, 0
     for g, members in groups.items():
-        preds = pr.predict(prob.spec_at(lr.steps[g]), pr.conditions_for(members))
+        preds = prob.predict_at([lr.steps[g]], pr.conditions_for(members))[0]
         rg = np.concatenate([prob.trial_residual(i, preds[pr.trial_condition[i]]) for i in members])
         lr.predictions[g] = preds
         total += float(rg @ rg)
