@@ -275,9 +275,10 @@ def test_online_bad_input():
 def test_online_estimates_match_the_offline_smoothing():
     # the online estimator applies the offline smoother's own interior kernel truncated
     # at +-lag samples (dropped weight < 1e-4 of its absolute sum, moments up to degree
-    # 7 restored) and the offline boundary rows at an onset: away from the record ends
-    # it agrees with smooth_record(method='fixed', locate_onset=False) to ~1e-4 of the
-    # signal; the estimate of update(k) is that of sample k - lag
+    # 7 restored), the offline boundary rows at an onset (cut at +lag, null-space
+    # polynomials restored) and the exact fit at the end: it agrees with
+    # smooth_record(method='fixed', locate_onset=False) to ~1e-4 of the signal, the
+    # truncation's order; the estimate of update(k) is that of sample k - lag
     t = np.arange(800) * DT
     x, _, _, _ = release_truth(t, 18.0, 0.1, a0=30.0)
     tt, y = record_from_rest(quantise(x, np.random.default_rng(5)), rest=100)
@@ -294,7 +295,7 @@ def test_online_estimates_match_the_offline_smoothing():
     for col, ref in ((1, offline.velocity_m_per_s), (2, offline.acceleration_m_per_s2)):
         scale = np.max(np.abs(ref))
         assert np.max(np.abs(online[inner, col] - ref[inner])) <= 2e-4 * scale
-        assert np.max(np.abs(online[:, col] - ref)) <= 1e-3 * scale     # incl. onset and end
+        assert np.max(np.abs(online[:, col] - ref)) <= 2e-4 * scale     # incl. onset and end
     assert np.all(online[:last_rest, 1] == 0.0) and np.all(online[:last_rest, 2] == 0.0)  # at rest
 
 

@@ -885,6 +885,26 @@ def _moment_corrected(K: np.ndarray, degree: int) -> np.ndarray:
     return out
 
 
+def _truncated_row(R: np.ndarray, i: int, L: int, powers: Sequence[int]) -> np.ndarray:
+    """Boundary rows (x, x', x'') for sample i of a segment starting at sample 0, cut to
+    columns 0..i+L, corrected in their right tail so that they again reproduce the
+    penalty's null-space polynomials u^k, k in ``powers`` (those meeting the onset's zero
+    conditions), exactly as the uncut rows do."""
+    keep = i + L + 1
+    c = np.arange(keep, dtype=np.float64) / L
+    P = np.array([c ** k for k in powers])
+    D = np.maximum(c - i / L, 0.0) ** 8
+    out = R[:, :keep].copy()
+    x0 = i / L
+    for r in range(3):
+        # d^r/du^r of (u/L)^k at u = i
+        target = np.array([0.0 if k < r else
+                           math.factorial(k) / math.factorial(k - r) * x0 ** (k - r) / float(L) ** r
+                           for k in powers])
+        out[r] += D * (P.T @ np.linalg.solve((P * D) @ P.T, target - P @ out[r]))
+    return out
+
+
 class OnlineSmoother:
     """Fixed-lag online version of ``smooth_record`` with a fixed lam (one sample at a time).
 
@@ -961,7 +981,9 @@ class OnlineSmoother:
         self._left = {}
         for zl in (0, 1):
             R = _hat_rows(nb, m, self.lam, list(range(L)), zl)
-            self._left[zl] = [np.ascontiguousarray(R[:, i, :i + L + 1] * scale) for i in range(L)]
+            powers = [0] + list(range(zl + 1, m))
+            self._left[zl] = [np.ascontiguousarray(_truncated_row(R[:, i, :], i, L, powers) * scale)
+                              for i in range(L)]
         self._scale = scale
         self._hist = 4 * L + W + 2  # samples kept (onset row needs <= 2L back, end fit <= 4L)
         self.reset()
