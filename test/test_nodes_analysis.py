@@ -237,8 +237,11 @@ def test_encoder_input_lost_sample_restarts_the_estimate(bench):
                         locate_onset=False)
     vmax = np.abs(off.velocity_m_per_s).max()
     assert np.abs(v[:drop] - off.velocity_m_per_s).max() <= 5e-3 * vmax
-    # validity from the state's timeline: NaN before lift-off + settle
+    # validity from the state's timeline: NaN before lift-off + settle, and for one lag
+    # after the restart (no rest before it: the estimate starts with natural end conditions)
     assert np.all(np.isnan(f[:lift + 10])) and np.isfinite(f[lift + 10:drop]).all()
+    L = an.lag_samples
+    assert np.all(np.isnan(f[drop:drop + L])) and np.isfinite(f[drop + L:]).all()
 
 
 def test_phase_timeline():

@@ -96,6 +96,7 @@ class AnalysisNode(Node):
         self._last_kd = None        # last device tick fed
         self._fed = deque()         # (k_device, k, phase, free_since) of samples not yet estimated
         self._raw = deque(maxlen=2000)  # encoder input: (k_device, x) not yet mapped to a trial
+        self._restart_k = None      # trial sample where the estimate restarted after a gap
         self._ph_last = None        # samples input: phase of the previous row
         self._since = None          # ... and where its free phase began
         self.gaps = 0
@@ -180,11 +181,18 @@ class AnalysisNode(Node):
         if trial != self._trial:
             self._flush()
             self._trial, self._n = trial, n
+            self._restart_k = None
         elif self._last_kd is not None and kd <= self._last_kd:
             return  # duplicate / out of order
         elif self._last_kd is not None and kd != self._last_kd + 1:
-            self.gaps += 1  # a lost sample: end this record, restart (no interpolation)
+            # a lost sample: end this record, restart (no interpolation); the restarted
+            # estimate begins without a rest before it (natural end), so its force is
+            # marked invalid for one lag
+            self.gaps += 1
+            self.get_logger().warning(f"{self.gaps} gap(s) in the input; estimate restarted "
+                                      f"at trial sample {k}", throttle_duration_sec=1.0)
             self._flush()
+            self._restart_k = k
         if self._n is None:
             self._n = n
         self._last_kd = kd
@@ -208,7 +216,9 @@ class AnalysisNode(Node):
         ns = s["epoch_ns"] + kd * 1_000_000
         sec, nsec = ns // 1_000_000_000, ns % 1_000_000_000
         valid = (phase == _FREE and since is not None and s["load_kg"] is not None
-                 and (k - since) / self._fs >= self.settle_s - 1e-12)
+                 and (k - since) / self._fs >= self.settle_s - 1e-12
+                 and (self._restart_k is None or k < self._restart_k
+                      or k - self._restart_k >= self.lag_samples))
         f = (force_from_motion(s["load_kg"], a, s["config"]["g_m_per_s2"]) if valid
              else math.nan)
         for msg in (self._mv, self._ma, self._mf):

@@ -499,6 +499,8 @@ class RigNode(Node):
                 try:
                     self._tick()
                 except Exception as exc:  # never die: abort the trial, keep ticking
+                    if not self.context.ok():
+                        break  # shutting down (e.g. Ctrl-C): publishers are gone
                     self._loop_errors += 1
                     self.get_logger().error(f"device loop error at k_device "
                                             f"{self._k_device}: {exc!r}; trial aborted, rig reset",
