@@ -45,6 +45,7 @@ Pure numpy/scipy; no ROS import.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -905,6 +906,38 @@ def _truncated_row(R: np.ndarray, i: int, L: int, powers: Sequence[int]) -> np.n
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _online_kernels(lam: float, m: int, tol: float, lag: int | None):
+    """(lag, interior kernel rows (3, 2 lag + 1), onset rows {zero_left: [rows of sample i]})
+    in sample-index units; cached: an analysis node builds one estimator per trial."""
+    # interior kernel from a long window (its ends are far from the middle row)
+    width = max(8, int(math.ceil(4.0 * lam ** (1.0 / (2 * m)))))
+    n_long = 2 * 40 * width + 1
+    mid = n_long // 2
+    H = _hat_rows(n_long, m, lam, [mid], 0)[:, 0, :]
+    if lag is None:
+        absw = np.abs(H)
+        tot = absw.sum(axis=1)
+        L = 1
+        while L < mid:
+            tail = absw[:, :mid - L].sum(axis=1) + absw[:, mid + L + 1:].sum(axis=1)
+            if np.all(tail <= tol * tot):
+                break
+            L += 1
+    else:
+        L = lag
+        if L >= mid:
+            raise ValueError(f"lag_samples must be < {mid}, got {lag!r}")
+    K = _moment_corrected(H[:, mid - L:mid + L + 1], 2 * m - 1)
+    # rows for the first L samples of a segment (columns 0..i+L of a 4L+1 window)
+    left = {}
+    for zl in (0, 1):
+        R = _hat_rows(4 * L + 1, m, lam, list(range(L)), zl)
+        powers = [0] + list(range(zl + 1, m))
+        left[zl] = [_truncated_row(R[:, i, :], i, L, powers) for i in range(L)]
+    return L, K, left
+
+
 class OnlineSmoother:
     """Fixed-lag online version of ``smooth_record`` with a fixed lam (one sample at a time).
 
@@ -950,40 +983,18 @@ class OnlineSmoother:
             raise ValueError(f"min_rest_samples must be an integer >= 1, got {min_rest_samples!r}")
         self.min_rest_samples = int(min_rest_samples)
         self.detect_rest = bool(detect_rest)
-        # interior kernel from a long window (its ends are far from the middle row)
-        width = max(8, int(math.ceil(4.0 * self.lam ** (1.0 / (2 * m)))))
-        n_long = 2 * 40 * width + 1
-        mid = n_long // 2
-        H = _hat_rows(n_long, m, self.lam, [mid], 0)[:, 0, :]
-        if lag_samples is None:
-            absw = np.abs(H)
-            tot = absw.sum(axis=1)
-            L = 1
-            while L < mid:
-                tail = absw[:, :mid - L].sum(axis=1) + absw[:, mid + L + 1:].sum(axis=1)
-                if np.all(tail <= tol * tot):
-                    break
-                L += 1
-        else:
+        if lag_samples is not None:
             if isinstance(lag_samples, bool) or not isinstance(lag_samples, (int, np.integer)) \
                     or lag_samples < 1:
                 raise ValueError(f"lag_samples must be an integer >= 1, got {lag_samples!r}")
-            L = int(lag_samples)
-            if L >= mid:
-                raise ValueError(f"lag_samples must be < {mid}, got {lag_samples!r}")
+            lag_samples = int(lag_samples)
+        L, K, left = _online_kernels(self.lam, m, tol, lag_samples)
         self.lag_samples = L
         W = 2 * L + 1
         dt = 1.0 / self.sample_rate_hz
         scale = np.array([1.0, 1.0 / dt, 1.0 / (dt * dt)])[:, None]
-        self._K = np.ascontiguousarray(_moment_corrected(H[:, mid - L:mid + L + 1], 2 * m - 1) * scale)
-        # boundary rows for the first L samples of a segment (columns 0..i+L of the window)
-        nb = 4 * L + 1
-        self._left = {}
-        for zl in (0, 1):
-            R = _hat_rows(nb, m, self.lam, list(range(L)), zl)
-            powers = [0] + list(range(zl + 1, m))
-            self._left[zl] = [np.ascontiguousarray(_truncated_row(R[:, i, :], i, L, powers) * scale)
-                              for i in range(L)]
+        self._K = np.ascontiguousarray(K * scale)
+        self._left = {zl: [np.ascontiguousarray(R * scale) for R in rows] for zl, rows in left.items()}
         self._scale = scale
         self._hist = 4 * L + W + 2  # samples kept (onset row needs <= 2L back, end fit <= 4L)
         self.reset()
