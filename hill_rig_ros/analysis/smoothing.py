@@ -420,8 +420,6 @@ class _PenalisedSpline:
             out.append((Dj @ self.maps[j] @ self.T).tocsr())
         return out
 
-    def spline(self, z: np.ndarray) -> BSpline:
-        return BSpline(self.t, self.T @ z, self.k, extrapolate=False)
 
 
 def _select_lam(ps: _PenalisedSpline, y: np.ndarray, criterion: str, sigma: float | None) -> float:
