@@ -10,16 +10,16 @@ from pathlib import Path
 import numpy as np
 
 
+def _smooth(trial):
+    """Encoder position smoothed as the paper did (the release is an onset with free acceleration)."""
+    from .analysis.smoothing import smooth_record
+    onset = trial.release_time_s if trial.mode == "quick_release" else None
+    return smooth_record(trial.time_s, trial.position_m, onset_s=onset)
+
+
 def _velocity(trial) -> tuple[np.ndarray, np.ndarray]:
     """Time (s) and MTC shortening velocity (m/s, > 0 shortening) from the encoder."""
-    t = trial.time_s
-    pos = trial.position_m
-    try:
-        from .analysis.smoothing import smooth_record
-        sm = smooth_record(t, pos)
-        return t, np.asarray(sm.velocity_m_per_s)
-    except Exception:  # smoothing unavailable: central differences of the quantised position
-        return t, np.gradient(pos, t)
+    return trial.time_s, np.asarray(_smooth(trial).velocity_m_per_s)
 
 
 def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]:
@@ -63,10 +63,13 @@ def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]
         if tr.mode != "quick_release" or tr.load_kg in seen:
             continue
         seen.add(tr.load_kg)
-        t, v = _velocity(tr)
-        a = np.gradient(v, t)
-        force = tr.load_kg * (9.81 + a)
-        after = (t >= tr.release_time_s + 0.005) & (t <= tr.release_time_s + 0.1)
+        sm = _smooth(tr)
+        t, v = tr.time_s, np.asarray(sm.velocity_m_per_s)
+        force = np.asarray(sm.force_N(tr.load_kg))   # m (g + a), valid while the load moves
+        # as in Fig. 5: from just after the release to a little beyond the maximum velocity
+        win = (t >= tr.release_time_s) & (t <= tr.release_time_s + 0.1)
+        t_peak = t[win][np.argmax(v[win])]
+        after = (t >= tr.release_time_s + 0.002) & (t <= t_peak + 0.01)
         ax.plot(v[after], force[after], label=f"{tr.load_kg * 1e3:.0f} g")
     ax.set_xlabel("MTC shortening velocity (m/s)")
     ax.set_ylabel("MTC force m (g + a) (N)")
