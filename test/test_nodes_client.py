@@ -10,6 +10,7 @@ import json
 import os
 import tempfile
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -63,6 +64,9 @@ class Rig:
         self.states = []
         C.subscribe_to(self.spy, "rig", "samples", self._samples)
         C.subscribe_to(self.spy, "rig", "state", lambda m: self.states.append(json.loads(m.data)))
+        self.progress = []
+        C.subscribe_to(self.spy, "experiment_client", "progress",
+                       lambda m: self.progress.append(json.loads(m.data)), namespace="/experiment_client")
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         self.executor.add_node(self.spy)
@@ -143,6 +147,12 @@ def test_short_protocol_end_to_end_reads_back_identical(rig, tmp_path):
     assert conc[0].meta["condition"] == conc[1].meta["condition"]
     # the rests (1 h each) were skipped in sim time
     assert summary["wall_s"] < 600
+    end = time.monotonic() + 5.0
+    while time.monotonic() < end and not (rig.progress and rig.progress[-1]["trial"] == 6
+                                          and rig.progress[-1]["status"].startswith("recorded")):
+        time.sleep(0.02)
+    assert rig.progress[-1]["n_trials"] == 6 and rig.progress[-1]["time_left_s"] == 0.0
+    assert rig.progress[-1]["condition"] == proto.trials[-1].condition
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["written"] == runner.written
 

@@ -199,6 +199,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(args=None) -> int:
+    """Console entry point; ``args`` like sys.argv (program name first, ROS arguments
+    after --ros-args allowed)."""
     argv = sys.argv if args is None else list(args)
     opts = _parser().parse_args(remove_ros_args(argv)[1:])
     rclpy.init(args=argv)
