@@ -790,7 +790,6 @@ class RigNode(Node):
         st.level = st.WARN if problems else st.OK
         if d["loop_errors"]:
             st.level = st.ERROR
-        st.level = bytes([st.level]) if isinstance(st.level, int) else st.level
         st.message = "; ".join(problems) or "ok"
         KV = T("diagnostic_msgs/msg/KeyValue")
         st.values = [KV(key=k, value=repr(v) if isinstance(v, float) else str(v))
