@@ -190,8 +190,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--retries", type=int, default=1,
                    help="re-runs of a trial that came back incomplete (default 1)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--wait-rests", dest="wait_rests", action="store_true", default=None)
-    g.add_argument("--skip-rests", dest="wait_rests", action="store_false")
+    g.add_argument("--wait-rests", dest="wait_rests", action="store_true", default=None,
+                   help="wait the protocol's rests (default: only on a real-time rig)")
+    g.add_argument("--skip-rests", dest="wait_rests", action="store_false",
+                   help="never wait the rests")
     p.add_argument("--states", action="store_true",
                    help="also record the true model states (rig needs publish_states:=true)")
     p.add_argument("--timeout", type=float, default=15.0, help="discovery / service timeout, s")
