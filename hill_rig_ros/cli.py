@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from .model import Extensions, Mode, TrialPlan, Variant, load_config
+from .model import Mode, TrialPlan, Variant, load_config
 
 MODES = [m.value for m in Mode]
 VARIANTS = [v.value for v in Variant]

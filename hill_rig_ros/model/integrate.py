@@ -239,6 +239,26 @@ def _event_value(y, phase, P, flags):
 
 
 @jit
+def _partial_step(y, f0, he, stiff, J, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt, ye, err, W, b,
+                  sampled, t, out, phase_out, k_next, dt, ys, stats):
+    """Step of size he (to a located event or kink) from y into y, writing the samples it covers.
+
+    The interpolant only locates theta; the state there comes from a proper step, so event
+    states keep the method's order. On return f1 holds rhs(y). Returns the next unfilled k.
+    """
+    if stiff:
+        stats[0] += _ros_step(y, f0, he, J, stim, phase, P, flags, k2, k3, k4, k5, f1, yt, ye, err, W, b)
+    else:
+        stats[0] += _dopri_step(y, f0, he, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt, ye, err) - 1
+    if sampled:
+        k_next = _fill(t, he, y, f0, k3, k4, k5, k6, f1, ye, not stiff, phase, P, flags,
+                       out, phase_out, k_next, dt, ys)
+    for i in range(N):
+        y[i] = ye[i]
+    return k_next
+
+
+@jit
 def advance(y, t0, t1, stim, phase, P, flags, h, rtol, stats):
     """Integrate y in place from t0 to t1 with constant STIM, handling lift-off and landing.
 
@@ -321,18 +341,9 @@ def advance_sampled(y, t0, t1, stim, phase, P, flags, h, rtol, stats, dt, out, p
                         hi = mid
                     else:
                         lo = mid
-                # the state at the event comes from a proper step of size theta h (the
-                # interpolant only locates theta): event states keep the method's order
                 he = hi * h
-                if stiff:
-                    stats[0] += _ros_step(y, f0, he, J, stim, phase, P, flags, k2, k3, k4, k5, f1, yt, ye, err, W, b)
-                else:
-                    stats[0] += _dopri_step(y, f0, he, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt, ye, err) - 1
-                if sampled:
-                    k_next = _fill(t, he, y, f0, k3, k4, k5, k6, f1, ye, not stiff, phase, P, flags,
-                                   out, phase_out, k_next, dt, ys)
-                for i in range(N):
-                    y[i] = ye[i]
+                k_next = _partial_step(y, f0, he, stiff, J, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt,
+                                       ye, err, W, b, sampled, t, out, phase_out, k_next, dt, ys, stats)
                 t = t + he
                 if phase == P_RESTING:
                     phase = P_FREE
@@ -370,15 +381,9 @@ def advance_sampled(y, t0, t1, stim, phase, P, flags, h, rtol, stats, dt, out, p
                     else:
                         lo = mid
                 he = hi * h
-                if stiff:
-                    stats[0] += _ros_step(y, f0, he, J, stim, phase, P, flags, k2, k3, k4, k5, f1, yt, ye, err, W, b)
-                else:
-                    stats[0] += _dopri_step(y, f0, he, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt, ye, err) - 1
-                if sampled:
-                    k_next = _fill(t, he, y, f0, k3, k4, k5, k6, f1, ye, not stiff, phase, P, flags,
-                                   out, phase_out, k_next, dt, ys)
+                k_next = _partial_step(y, f0, he, stiff, J, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt,
+                                       ye, err, W, b, sampled, t, out, phase_out, k_next, dt, ys, stats)
                 for i in range(N):
-                    y[i] = ye[i]
                     f0[i] = f1[i]
                 t = t + he
                 g0 = _event_value(y, phase, P, flags)

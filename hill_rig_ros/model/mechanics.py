@@ -206,3 +206,13 @@ def lift_off_margin(y, P, flags):
     """Event function of lift-off from the support: F_m - m g - F_c (N); > 0 lifts the load."""
     q, l_m, ldot_m, v_ce, F_m, F_ce = kinetics(y[0], y[1], y[2], 0.0, P, flags)
     return F_m - P[MASS] * P[GRAV] - P[F_COUL]
+
+
+@jit
+def release_phase(y, P, flags):
+    """Phase after the electromagnet lets go: FREE if the load is above its support or the MTC
+    pulls harder than weight + friction, else RESTING. Returns (phase, lifts_off_now)."""
+    above = y[2] < P[X_SUPPORT]
+    if above or lift_off_margin(y, P, flags) > 0.0:
+        return P_FREE, not above
+    return P_RESTING, False

@@ -15,8 +15,8 @@ from scipy.optimize import brentq
 from . import elements as el
 from .integrate import STIM_STEP_H, advance
 from .mechanics import (
-    LOPT, P_CLAMPED, P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin,
-    mtc_length, pack,
+    P_CLAMPED, P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin,
+    mtc_length, pack, release_phase,
 )
 from .parameters import Activation, Config, Extensions, Mode, Phase, Variant
 
@@ -214,15 +214,11 @@ class Rig:
         if self._phase != P_HELD:
             raise ValueError(f"release refused: nothing is held (the load is {self.phase.value})")
         self.release_time_s = self.k / SAMPLE_RATE_HZ
-        above_support = self.y[2] < self.P[X_SUPPORT]
-        if above_support or lift_off_margin(self.y, self.P, self.flags) > 0.0:
-            self._phase = P_FREE
-            if not above_support:
-                self.lifted_off = True
-                if self.lift_off_time_s is None:
-                    self.lift_off_time_s = self.release_time_s
-        else:
-            self._phase = P_RESTING
+        self._phase, lifts = release_phase(self.y, self.P, self.flags)
+        if lifts:
+            self.lifted_off = True
+            if self.lift_off_time_s is None:
+                self.lift_off_time_s = self.release_time_s
         self._sample = self._make_sample()
 
     # --- read-out ---------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from scipy.integrate import solve_ivp
 from ._jit import jit
 from .integrate import STIM_STEP_H, advance, advance_sampled, write_sample
 from .mechanics import (
-    P_CLAMPED, P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin, rhs,
+    P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin, release_phase, rhs,
 )
 from .parameters import Config, Extensions, Mode, ProtocolDefaults, Variant
 from .rig import DT_S, DEFAULT_RTOL, SAMPLE_RATE_HZ, Rig
@@ -116,21 +116,10 @@ def _run(y, phase, P, flags, stim, release_k, rtol, out, phase_out, stats):
     lift_off = np.nan
     for k in range(n):
         if k == release_k and phase == P_HELD:
-            if y[2] < P[X_SUPPORT] or lift_off_margin(y, P, flags) > 0.0:
-                phase = P_FREE
-                if not y[2] < P[X_SUPPORT] and math.isnan(lift_off):
-                    lift_off = k * 1e-3
-            else:
-                phase = P_RESTING
-        xdot = y[3] if phase == P_FREE else 0.0
-        q, l_m, ldot_m, v_ce, F_m, F_ce = kinetics(y[0], y[1], y[2], xdot, P, flags)
-        out[k, 0] = q
-        out[k, 1] = y[1]
-        out[k, 2] = l_m
-        out[k, 3] = ldot_m
-        out[k, 4] = F_m
-        out[k, 5] = P[X_SUPPORT] - y[2]
-        phase_out[k] = phase
+            phase, lifts = release_phase(y, P, flags)
+            if lifts and math.isnan(lift_off):
+                lift_off = k / 1000.0
+        write_sample(y, phase, P, flags, out, phase_out, k)
         if k == n - 1:
             break
         if k > 0 and stim[k] != stim[k - 1]:
@@ -160,12 +149,9 @@ def _run_dense(y, phase, P, flags, stim, release_k, rtol, out, phase_out, stats)
             if k == -1:
                 k = 0
             if phase == P_HELD:
-                if y[2] < P[X_SUPPORT] or lift_off_margin(y, P, flags) > 0.0:
-                    phase = P_FREE
-                    if not y[2] < P[X_SUPPORT] and math.isnan(lift_off):
-                        lift_off = k * DT
-                else:
-                    phase = P_RESTING
+                phase, lifts = release_phase(y, P, flags)
+                if lifts and math.isnan(lift_off):
+                    lift_off = k / 1000.0
                 write_sample(y, phase, P, flags, out, phase_out, k)
         if k >= n - 1:
             break
@@ -250,13 +236,9 @@ def simulate_trial_scipy(config: Config, mode, plan: TrialPlan | None = None, *,
 
     for k in range(n):
         if rk is not None and k == rk and phase == P_HELD:
-            above = y[2] < P[X_SUPPORT]
-            if above or lift_off_margin(y, P, flags) > 0.0:
-                phase = P_FREE
-                if lift_off is None and not above:
-                    lift_off = k * DT_S
-            else:
-                phase = P_RESTING
+            phase, lifts = release_phase(y, P, flags)
+            if lifts and lift_off is None:
+                lift_off = k / SAMPLE_RATE_HZ
         xdot = y[3] if phase == P_FREE else 0.0
         q, l_m, ldot_m, v_ce, F_m, F_ce = kinetics(y[0], y[1], y[2], xdot, P, flags)
         out[k] = (q, y[1], l_m, ldot_m, F_m, P[X_SUPPORT] - y[2])
