@@ -129,9 +129,9 @@ def run_rig_trial(b, input_, **params):
 def test_online_estimate_matches_offline_smoothing(bench, mode, load, input_):
     """Every sample gets exactly one estimate, stamped with that sample's device stamp
     (the stated lag is in the timing, not in the stamps), equal to the offline smoother
-    with the same lam and onset handling within 5e-3 of the signal's peak (the online
-    kernel is truncated at 1e-4 tail weight and uses a 4-lag boundary window; observed
-    <= 2e-3)."""
+    with the same lam and onset handling within 5e-4 of the signal's peak (the online
+    kernel is the offline one truncated at 1e-4 tail weight; smoothing's own test of the
+    estimator alone holds 2e-4 for velocity; observed here <= 1e-4)."""
     release = 0.3 if mode == "quick_release" else -1.0
     an, tab = run_rig_trial(bench, input_, mode=mode, load_kg=load, plan_stim_duration_s=0.6,
                             plan_release_s=release, plan_duration_s=0.6)
@@ -147,8 +147,8 @@ def test_online_estimate_matches_offline_smoothing(bench, mode, load, input_):
     vmax = np.abs(off.velocity_m_per_s).max()
     amax = np.abs(off.acceleration_m_per_s2).max()
     assert vmax > 0.05  # a real contraction
-    assert np.abs(v - off.velocity_m_per_s).max() <= 5e-3 * vmax
-    assert np.abs(a - off.acceleration_m_per_s2).max() <= 5e-3 * amax
+    assert np.abs(v - off.velocity_m_per_s).max() <= 5e-4 * vmax
+    assert np.abs(a - off.acceleration_m_per_s2).max() <= 5e-4 * amax
     if mode != "concentric":
         return  # 100 g quick release: transients far above the 40 Hz online band
     # physics: the estimate follows the true load velocity (= - dl_m/dt) in mid-record
@@ -236,7 +236,7 @@ def test_encoder_input_lost_sample_restarts_the_estimate(bench):
     off = smooth_record(ref.time_s[:drop], x[:drop], method="fixed", lam=an._est.lam,
                         locate_onset=False)
     vmax = np.abs(off.velocity_m_per_s).max()
-    assert np.abs(v[:drop] - off.velocity_m_per_s).max() <= 5e-3 * vmax
+    assert np.abs(v[:drop] - off.velocity_m_per_s).max() <= 5e-4 * vmax
     # validity from the state's timeline: NaN before lift-off + settle, and for one lag
     # after the restart (no rest before it: the estimate starts with natural end conditions)
     assert np.all(np.isnan(f[:lift + 10])) and np.isfinite(f[lift + 10:drop]).all()
