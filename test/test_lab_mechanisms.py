@@ -138,3 +138,32 @@ def test_set_values_validates_through_the_core():
         M.parameter_spec("no_such_parameter")
     with pytest.raises(ValueError, match="out of the lab's bounds"):
         M.BASE_PARAMETERS["A_rel0"].check(5.0)
+
+
+@pytest.mark.parametrize("name", [n for n, m in M.MECHANISMS.items() if m.nested])
+def test_nested_mechanisms_at_off_are_the_base_model(name):
+    # the lab restarts the base fit from a nested candidate's fit: that is only right if
+    # the mechanism switched off simulates exactly like the base model
+    mech = M.MECHANISMS[name]
+    spec = M.base_spec(load_config())
+    off = mech.apply(spec, {p.spec.name: p.off for p in mech.parameters})
+    for mode, load, plan in ((Mode.CONCENTRIC, 0.1, TrialPlan(0.0, 1.0, None, 0.3)),
+                             (Mode.QUICK_RELEASE, 0.2, TrialPlan(0.0, 1.0, 0.3, 0.5))):
+        a = simulate_trial(spec.config, mode, plan, load_kg=load, variant=spec.variant, extensions=spec.extensions)
+        b = simulate_trial(off.config, mode, plan, load_kg=load, variant=off.variant, extensions=off.extensions)
+        assert np.array_equal(a.height_m, b.height_m), (name, mode)
+
+
+def test_damped_variants_at_zero_damping_are_not_nested():
+    # the damped variants extrapolate their concentric branch into the eccentric region
+    # (Sect. 2.2.3) instead of van Soest & Bobbert's hyperbola: at zero damping they
+    # differ from the base model where the CE lengthens (quick release at a light load)
+    spec = M.base_spec(load_config())
+    plan = TrialPlan(0.0, 1.0, 0.6, 1.0)
+    a = simulate_trial(spec.config, Mode.QUICK_RELEASE, plan, load_kg=0.2)
+    for name in ("serial_damping_constant", "parallel_damping"):
+        mech = M.MECHANISMS[name]
+        assert not mech.nested
+        off = mech.apply(spec, {p.spec.name: 0.0 for p in mech.parameters})
+        b = simulate_trial(off.config, Mode.QUICK_RELEASE, plan, load_kg=0.2, variant=off.variant)
+        assert np.max(np.abs(a.height_m - b.height_m)) > 1e-4

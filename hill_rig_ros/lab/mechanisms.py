@@ -201,7 +201,10 @@ class Mechanism:
     ``SCREEN_BASE`` (those it is most likely to trade off against); ``ignores`` base parameters
     that have no effect once it is on (e.g. tau_q with Hatze activation); ``reduces_to``
     = (simpler mechanism, test on the fitted values and SDs, mapping of values) when a
-    fitted special case makes the simpler one the honest answer.
+    fitted special case makes the simpler one the honest answer. ``nested``: with its
+    parameters at ``off`` the model *is* the base model (same simulation), so a fit of it
+    is also a fit of the base model (not so for the damped variants, whose concentric
+    branch extrapolates into the eccentric region differently, Sect. 2.2.3).
     """
     name: str
     description: str
@@ -212,6 +215,7 @@ class Mechanism:
     ignores: tuple[str, ...] = ()
     reduces_to: tuple[str, Callable[[Mapping[str, float], Mapping[str, float]], bool],
                       Callable[[ModelSpec, Mapping[str, float]], Mapping[str, float]]] | None = None
+    nested: bool = False
     paper: str = ""
 
     @property
@@ -299,6 +303,7 @@ _MECHS = [
         parameters=(MechanismParameter(_ps("rig.d_ext_N_s_per_m", "N s/m", 0.0, 50.0, doc="d_ext (Fig. 11)"),
                                        off=0.0, start=(0.5, 3.0), draw=(1.0, 4.0)),),
         coupled=("A_rel0", "B_rel0_per_s"),
+        nested=True,
         paper="Sect. 3.2.3, Fig. 11"),
     Mechanism(
         name="coulomb_friction",
@@ -308,6 +313,7 @@ _MECHS = [
                                            doc="friction force while the load moves"),
                                        off=0.0, start=(0.05, 0.3), draw=(0.15, 0.4)),),
         coupled=("A_rel0", "B_rel0_per_s"),
+        nested=True,
         paper="set-up of Sect. 2.1.1 (reel, load stamp)"),
     Mechanism(
         name="series_compliance",
@@ -317,6 +323,7 @@ _MECHS = [
                                            doc="wire-and-reel compliance"),
                                        off=0.0, start=(1e-5, 1e-4), draw=(5e-5, 1.5e-4)),),
         coupled=("dU_SEE_nll", "dU_SEE_l"),
+        nested=True,
         paper="set-up of Fig. 1 (isometric vs concentric path)"),
     Mechanism(
         name="activation_length_dependent",

@@ -130,6 +130,15 @@ def screen(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec, base
     return out
 
 
+def _base_part(spec: ModelSpec, mech) -> ModelSpec:
+    """The base model at the base parameters of ``spec`` (mechanism switched off)."""
+    from .mechanisms import ModelSpec as _MS, set_values
+    from ..model import Extensions, Variant
+    s = _MS(spec.config, Variant.NONE, Extensions())
+    offs = {p.spec.path: p.off for p in mech.parameters if p.off is not None and not p.spec.path.startswith("extensions.")}
+    return set_values(s, offs) if offs else s
+
+
 def refine(predictor: Predictor, cand: Candidate, base_free: Sequence[ParameterSpec], max_nfev: int = 25,
            progress: Callable[[str], None] | None = None) -> FitResult:
     """Stage 2: all free base parameters plus the mechanism's own, warm start."""
@@ -147,7 +156,7 @@ def refine(predictor: Predictor, cand: Candidate, base_free: Sequence[ParameterS
 
 
 def loo_linear(prob: FitProblem, z: np.ndarray, r: np.ndarray, J: np.ndarray,
-               ridge: float = 1e4) -> LooResult:
+               ridge: float = 1e4, freeze_below: float = 0.05) -> LooResult:
     """Leave-one-group-out on the Gauss-Newton model of a fit (no simulation).
 
     For each group the fit is re-solved without the group's rows as a bounded linear
@@ -158,13 +167,15 @@ def loo_linear(prob: FitProblem, z: np.ndarray, r: np.ndarray, J: np.ndarray,
     completing its convergence on the other groups: measured on null data, 0.95 vs 1.08
     for the same model at two convergence levels).
 
-    ``ridge`` (noise units per unit of z squared) is a Gaussian prior centred on the
-    full fit with SD 1/sqrt(ridge) in normalised coordinates, 1 % of a parameter's range
-    by default. It matters only where the remaining data do not determine a parameter to
-    better than that, e.g. the descending-limb exponent when the only long isometric
-    length is left out: without it the step there is arbitrary (the data say nothing),
-    and that arbitrariness, different for every candidate, swamped the differences
-    between them (measured: held-out cost 164 vs 1.3 for that group on null data).
+    Parameters that the left-out group alone determines (the remaining rows carry less
+    than ``freeze_below`` of their information, diag of J^T J) are held at the full fit
+    in that fold, and ``ridge`` (noise units per unit of z squared: a Gaussian prior
+    centred on the full fit with SD 1 % of a parameter's range) keeps weakly determined
+    combinations from wandering. Why: when the only long isometric length is left out,
+    nothing else sees the descending limb; moving its parameters there is arbitrary, and
+    that arbitrariness, different for every candidate, swamped the differences between
+    them (measured on null data: held-out cost 164 vs 1.3 for that group without any
+    prior; 4.06 vs 1.98 for two fits of the same model with the ridge alone).
     """
     pr = prob.predictor
     groups = _groups(pr, prob.fit_trials)
@@ -172,20 +183,29 @@ def loo_linear(prob: FitProblem, z: np.ndarray, r: np.ndarray, J: np.ndarray,
     H_all, g_all = J.T @ J, J.T @ r
     total, n_tot = 0.0, 0
     by_group, steps = {}, {}
+    d_all = np.maximum(np.diag(H_all), 1e-300)
     for g, members in groups.items():
         held = prob.rows(members)
-        H = H_all - J[held].T @ J[held] + ridge * np.eye(p)
+        Hg = H_all - J[held].T @ J[held]
         b = g_all - J[held].T @ r[held]
-        try:
-            R = np.linalg.cholesky(H).T
-        except np.linalg.LinAlgError:
-            w, V = np.linalg.eigh(H)
-            R = (V * np.sqrt(np.maximum(w, 1e-12))).T
-        rhs = -np.linalg.solve(R.T, b)       # ||R dz - rhs||^2 = ||J_-g dz + r_-g||^2 + ridge |dz|^2 + c
-        sol = optimize.lsq_linear(R, rhs, bounds=(-z, 1.0 - z), method="bvls")
-        rg = r[held] + J[held] @ sol.x
+        # parameters the left-out group alone determines (it carries > 95 % of their
+        # information) stay at the full fit in this fold: the remaining data say nothing
+        # about them, and a prediction with them moved is arbitrary
+        act = np.diag(Hg) >= freeze_below * d_all
+        dz = np.zeros(p)
+        if act.any():
+            H = Hg[np.ix_(act, act)] + ridge * np.eye(int(act.sum()))
+            try:
+                R = np.linalg.cholesky(H).T
+            except np.linalg.LinAlgError:
+                w, V = np.linalg.eigh(H)
+                R = (V * np.sqrt(np.maximum(w, 1e-12))).T
+            rhs = -np.linalg.solve(R.T, b[act])   # ||R dz - rhs||^2 = ||J_-g dz + r_-g||^2 + ridge |dz|^2 + c
+            sol = optimize.lsq_linear(R, rhs, bounds=(-z[act], 1.0 - z[act]), method="bvls")
+            dz[act] = sol.x
+        rg = r[held] + J[held] @ dz
         by_group[g] = float(rg @ rg) / max(rg.size, 1)
-        steps[g] = np.clip(z + sol.x, 0.0, 1.0)
+        steps[g] = np.clip(z + dz, 0.0, 1.0)
         total += float(rg @ rg)
         n_tot += rg.size
     return LooResult(total / max(n_tot, 1), by_group, steps, n_tot)
@@ -251,6 +271,28 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
         c.loo = loo(c.fine)
         c.score = c.loo.score_chi2 + pen * c.n_params
         c.stage = "refined"
+    # fairness: a nested mechanism (at "off" it is the base model) that ended with a lower
+    # in-sample cost than none found a better point of the base model itself (the fits
+    # stop at a tolerance); restart none from there, so that no candidate can win by
+    # convergence luck (measured on null data: 0.9378 vs 0.9390 per residual, enough
+    # to flip a ranking through the held-out score)
+    base_c = cands[NONE]
+    for name in chosen[1:]:
+        c = cands[name]
+        mech = MECHANISMS[name]
+        if mech.nested and c.fine.cost_per_sample < base_c.fine.cost_per_sample * (1 - 1e-9):
+            start = _base_part(c.fine.spec, mech)
+            restart = Candidate(NONE, 0, screen=base_c.screen)
+            restart.fine = None
+            restart.screen = base_c.screen
+            prob = FitProblem(predictor, start, list(base_free), progress=progress, label="refine none (restart)")
+            fr = fit(prob, max_nfev=refine_nfev)
+            if fr.cost_per_sample < base_c.fine.cost_per_sample:
+                base_c.fine = fr
+                base_c.loo = loo(fr)
+                base_c.score = base_c.loo.score_chi2
+                notes.append(f"none restarted from the base-model part of the {name} fit "
+                             f"(in-sample cost {fr.cost_per_sample:.6g} per residual)")
     none_fit = cands[NONE].fine
     for c in screened[top:]:
         # screened out: same parameter set as the refined ones (see _assembled)
