@@ -291,14 +291,14 @@ def findings(trials: Sequence[LabTrial], discrepancies: Sequence[Discrepancy], d
         mo, do = m.oscillation, d.oscillation
         if mo.detected and (do is None or not do.detected):
             amp = "n/a" if do is None else f"{do.amplitude * 1e3:.2f} mm/s"
-            lines.append((99.0, f"{t.label}: the model's {mo.frequency_hz:.1f} Hz eigenoscillation "
+            lines.append((99.0, (t.label, "osc"), f"{t.label}: the model's {mo.frequency_hz:.1f} Hz eigenoscillation "
                                 f"(amplitude {mo.amplitude * 1e3:.1f} mm/s, zeta = {mo.damping_ratio:.2f}) is "
                                 f"not in the data (fitted amplitude {amp}, not significant)"))
         elif mo.detected and do.detected:
             s = math.hypot(do.damping_ratio_sd, mo.damping_ratio_sd)
             zz = abs(mo.damping_ratio - do.damping_ratio) / s if s > 0 else 0.0
             if zz > z_limit:
-                lines.append((zz, f"{t.label}: the model's {mo.frequency_hz:.1f} Hz oscillation decays with "
+                lines.append((zz, (t.label, "osc"), f"{t.label}: the model's {mo.frequency_hz:.1f} Hz oscillation decays with "
                                   f"zeta = {mo.damping_ratio:.2f}, the data's ({do.frequency_hz:.1f} Hz) with "
                                   f"zeta = {do.damping_ratio:.2f} ± {do.damping_ratio_sd:.2f}"))
     for dsc in discrepancies:
@@ -308,10 +308,16 @@ def findings(trials: Sequence[LabTrial], discrepancies: Sequence[Discrepancy], d
         rel = abs(dsc.model - dsc.data) / max(abs(dsc.data), 1e-12)
         if math.isfinite(zz) and abs(zz) > z_limit and rel > rel_limit:
             t = by_name[dsc.trial]
-            lines.append((abs(zz), f"{t.label}: {FEATURE_LABELS.get(dsc.feature, dsc.feature)} model {_fmt(dsc.model, dsc.unit)}"
+            lines.append((abs(zz), (t.label, dsc.feature), f"{t.label}: {FEATURE_LABELS.get(dsc.feature, dsc.feature)} model {_fmt(dsc.model, dsc.unit)}"
                                    f" vs data {_fmt(dsc.data, dsc.unit)} ± {_fmt(dsc.data_sd, dsc.unit)}"
                                    f" ({zz:+.0f} SD)"))
-    # the eigenoscillation first (the paper's story, Sect. 3.2.3), then by significance
-    osc = [x for x in lines if "oscillat" in x[1] and ("zeta" in x[1])]
-    rest = sorted((x for x in lines if x not in osc), key=lambda x: -x[0])
-    return [s for _, s in (osc[:max_items // 2] + rest)[:max_items]]
+    # one line per condition (repeated trials of a load say the same), the eigenoscillation
+    # first (the paper's story, Sect. 3.2.3), then by significance
+    seen, uniq = set(), []
+    for x in lines:
+        if x[1] not in seen:
+            seen.add(x[1])
+            uniq.append(x)
+    osc = [x for x in uniq if x[1][1] == "osc"]
+    rest = sorted((x for x in uniq if x[1][1] != "osc"), key=lambda x: -x[0])
+    return [text for _, _, text in (osc[:max_items // 2] + rest)[:max_items]]

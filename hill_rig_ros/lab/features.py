@@ -71,8 +71,9 @@ class OscillationFeatures:
     quotes (19.0 Hz at 100 g); ``damping_ratio`` zeta = sigma / sqrt(sigma^2 + omega_d^2);
     ``log_decrement`` = 2 pi sigma / omega_d; ``amplitude`` is A at the window start
     ``t_start_s`` (unit of the signal, m/s for velocity). ``detected`` is False when the
-    oscillation is not significant (A < 3 sd) or when the decay runs into its bound, i.e.
-    the trace shows no oscillation to speak of; the numbers are then not meaningful.
+    oscillation is not significant (A < 3 sd), over-damped (zeta > 0.6), shows fewer
+    than 1.5 cycles in the window, or runs into a bound of frequency or decay, i.e. the
+    trace shows no oscillation to speak of; the numbers are then not meaningful.
     """
     frequency_hz: float
     frequency_sd_hz: float
@@ -142,10 +143,14 @@ class _Projected:
 
 
 def fit_damped_oscillation(t, y, t_start: float | None = None, window_s: float | None = None,
-                           trend_order: int = 2, f_range_hz: tuple[float, float] = (4.0, 45.0),
+                           trend_order: int = 3, f_range_hz: tuple[float, float] = (5.0, 45.0),
                            max_damping_ratio: float = 0.9,
                            init: tuple[float, float] | None = None) -> OscillationFeatures:
     """Fit y(t) = polynomial trend + damped sinusoid on [t_start, t_start + window_s].
+
+    The trend is cubic by default: after the first velocity maximum of a light-load
+    concentric contraction the mean velocity falls by ~90 % within 0.15 s, which a
+    quadratic cannot follow; its misfit was then taken for a 4 Hz "oscillation".
 
     Variable projection: for a trial (f, sigma) the trend coefficients and the two
     sinusoid coefficients follow from linear least squares, so the non-linear search is
@@ -233,8 +238,10 @@ def fit_damped_oscillation(t, y, t_start: float | None = None, window_s: float |
         return math.sqrt(v) if v >= 0 and math.isfinite(v) else float("nan")
 
     A_sd = sd(g_A)
-    at_bound = s_hat >= 0.98 * sigma_max(f_hat)
-    detected = bool(A > 3.0 * A_sd and not at_bound and math.isfinite(A_sd))
+    at_bound = s_hat >= 0.98 * sigma_max(f_hat) or f_hat <= f_range_hz[0] * 1.001 or f_hat >= f_range_hz[1] * 0.999
+    # an eigenoscillation to speak of: significant, not over-damped, 1.5 cycles in view
+    detected = bool(A > 3.0 * A_sd and not at_bound and math.isfinite(A_sd) and zeta <= 0.6
+                    and f_hat * T >= 1.5)
     return OscillationFeatures(
         frequency_hz=f_hat, frequency_sd_hz=math.sqrt(max(cov[i_f, i_f], 0.0)),
         damping_ratio=zeta, damping_ratio_sd=sd(g_zeta),
@@ -262,7 +269,7 @@ def first_local_max(t, y, t_from: float, search_s: float = 0.12) -> float:
 
 
 def oscillation_after_liftoff(t, v, t_liftoff: float, window_s: float = 0.3,
-                              f_range_hz: tuple[float, float] = (4.0, 45.0),
+                              f_range_hz: tuple[float, float] = (5.0, 45.0),
                               init: tuple[float, float] | None = None) -> OscillationFeatures:
     """Eigenoscillation of a concentric / quick-release velocity trace (Sect. 3.1.2).
 
@@ -273,7 +280,9 @@ def oscillation_after_liftoff(t, v, t_liftoff: float, window_s: float = 0.3,
     t = np.asarray(t, dtype=float)
     ts = first_local_max(t, v, t_liftoff)
     w = min(window_s, float(t[-1]) - ts)
-    return fit_damped_oscillation(t, v, t_start=ts, window_s=w, f_range_hz=f_range_hz, init=init)
+    lo = max(f_range_hz[0], 1.0 / max(w - 1e-3, 1e-3))   # at least one period in the window
+    return fit_damped_oscillation(t, v, t_start=ts, window_s=w, f_range_hz=(lo, max(f_range_hz[1], 2 * lo)),
+                                  init=init)
 
 
 def lift_off_time(t, position_m, threshold_m: float = 10e-6) -> float | None:
