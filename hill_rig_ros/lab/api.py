@@ -28,11 +28,9 @@ from . import diagnose as D
 from ._blas import single_threaded_blas
 from .data import LabTrial, Windows, load_dataset
 from .identify import FitProblem, FitResult, fit, free_specs
-from .mechanisms import (
-    BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, ModelSpec, base_spec, get_value, mechanism_names,
-)
+from .mechanisms import BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, base_spec, mechanism_names
 from .select import Candidate, LooResult, loo, rank, refine, simulate_loo
-from .simulate import Prediction, Predictor
+from .simulate import Predictor
 
 __all__ = ["analyze", "LabOptions", "RESULT_FORMAT", "FAST", "THOROUGH"]
 

@@ -227,7 +227,6 @@ def load_dataset(directory: str | Path, windows: Windows | None = None,
             time_s=np.asarray(tr.time_s, float), stim=np.asarray(tr.stim, float),
             sample_rate_hz=fs, encoder_resolution_m=res_m,
             transducer_compliance_m_per_N=float(ft["compliance_m_per_N"]))
-        n = lt.time_s.size
         if tr.mode == "isometric":
             f = tr.force_N
             if f is None or np.isnan(f).all():

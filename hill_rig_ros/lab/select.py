@@ -33,7 +33,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import optimize
 
-from .identify import FitProblem, FitResult, fit, free_specs
+from .identify import FitProblem, FitResult, fit
 from .mechanisms import MECHANISMS, NONE, SCREEN_BASE, ModelSpec, ParameterSpec, get_value, parameter_spec
 from .simulate import Prediction, Predictor
 

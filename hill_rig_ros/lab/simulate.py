@@ -26,7 +26,7 @@ from ..model import Mode, TrialPlan, simulate_trial
 from .data import LabTrial
 from .mechanisms import ModelSpec
 
-__all__ = ["Condition", "Prediction", "Predictor", "conditions_of", "FAILURES"]
+__all__ = ["Condition", "Prediction", "Predictor", "conditions_of"]
 
 
 @dataclass(frozen=True)
@@ -94,10 +94,6 @@ def conditions_of(trials: Sequence[LabTrial]) -> tuple[list[Condition], list[int
     return conds, of_trial
 
 
-#: (spec, condition, message) of simulations that failed unexpectedly (core errors)
-FAILURES: list = []
-
-
 def _simulate(spec: ModelSpec, cond: Condition) -> Prediction:
     cfg = spec.config
     if cond.mode == "isometric" and cond.transducer_compliance_m_per_N is not None and \
@@ -110,9 +106,7 @@ def _simulate(spec: ModelSpec, cond: Condition) -> Prediction:
     except Exception as exc:  # noqa: BLE001 - any failure of one parameter set is a failed prediction
         # ValueError: parameters the core rejects; TypeError: complex K_PEE when
         # L_PEE0 > 1 + dW_des (not validated by the core); anything else is a core bug,
-        # kept in FAILURES for the report instead of killing a long fit
-        if not isinstance(exc, (ValueError, ArithmeticError)) and len(FAILURES) < 20:
-            FAILURES.append((spec, cond, f"{type(exc).__name__}: {exc}"))
+        # reported in Prediction.error instead of killing a long fit
         n = int(round(cond.duration_s * 1000.0))
         z = np.full(n, np.nan)
         return Prediction(False, np.arange(n) * 1e-3, z, z, None, f"{type(exc).__name__}: {exc}")
