@@ -151,27 +151,38 @@ def _iso_figure(path, trials, pr, pb, pe, ext_name):
 
 def _spectra_figure(path, trials, pr, pb, pe, ext_name):
     plt = _plt()
-    idx = [i for i, t in enumerate(trials) if t.mode != "isometric"]
-    if not idx:
+    modes = [m for m in ("concentric", "quick_release") if any(t.mode == m for t in trials)]
+    if not modes:
         return False
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
-    for ax, preds, title in ((axes[0], pb, "base model"), (axes[1], pe, ext_name or "no extension")):
-        if preds is None:
-            ax.axis("off")
-            continue
-        for i in idx:
-            t = trials[i]
-            p = preds[pr.trial_condition[i]]
-            if not p.ok:
+    fig, axes = plt.subplots(len(modes), 2, figsize=(10, 3.2 * len(modes)), sharey=True, squeeze=False)
+    for row, mode in enumerate(modes):
+        seen, idx = set(), []
+        for i, t in enumerate(trials):   # one line per condition (repeats look alike)
+            if t.mode == mode and t.load_kg not in seen:
+                seen.add(t.load_kg)
+                idx.append(i)
+        cmap = plt.get_cmap("viridis")
+        for col, (preds, title) in enumerate(((pb, "base model"), (pe, ext_name or "no extension"))):
+            ax = axes[row, col]
+            if preds is None:
+                ax.axis("off")
                 continue
-            f, a, _ = D.residual_spectrum(t, p)
-            ax.semilogy(f, a * 1e3, lw=0.8, label=t.label)
-        ax.set_xlim(0, 60)
-        ax.set_xlabel("frequency (Hz)")
-        ax.set_title(f"velocity residual, {title}", fontsize=9)
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("ASD (mm/s/sqrt(Hz))")
-    axes[0].legend(fontsize=6)
+            for k, i in enumerate(idx):
+                t = trials[i]
+                p = preds[pr.trial_condition[i]]
+                if not p.ok:
+                    continue
+                f, a, _ = D.residual_spectrum(t, p)
+                ax.semilogy(f, a * 1e3, lw=0.9, color=cmap(k / max(len(idx) - 1, 1)),
+                            label=f"{t.load_kg * 1e3:.0f} g")
+            ax.set_xlim(0, 60)
+            ax.set_title(f"{mode.replace('_', ' ')}: velocity residual, {title}", fontsize=9)
+            ax.grid(alpha=0.3)
+            if row == len(modes) - 1:
+                ax.set_xlabel("frequency (Hz)")
+        axes[row, 0].set_ylabel("ASD (mm/s/sqrt(Hz))")
+        axes[row, 0].set_ylim(bottom=1e-4)   # below: the detrended DC bin, not information
+        axes[row, 0].legend(fontsize=6, ncol=3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
