@@ -12,7 +12,6 @@ Outputs under OUT: dataset/ (the recorded trials), figures/, RESULT.json, report
 """
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 import time
@@ -82,7 +81,6 @@ def run_story(out: Path, *, params: str | None = None, seed: int = 0, use_ros: b
             gain["velocity_rmse_base_m_per_s"], gain["velocity_rmse_extended_m_per_s"],
             gain["force_rmse_base_N"], gain["force_rmse_extended_N"]))
     _say(f"wrote {out / 'RESULT.json'} and {out / 'report'} in {time.perf_counter() - t0:.1f} s")
-    json.dumps(result)  # fail loudly here rather than in a later reader if it is not JSON-clean
     return 0 if result["cause"] else 1
 
 
