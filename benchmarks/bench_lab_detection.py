@@ -11,7 +11,7 @@ lab only the files and records the cause it names.
     python3 benchmarks/bench_lab_detection.py null --seeds 20          # false alarms on null data
     python3 benchmarks/bench_lab_detection.py all                      # everything (~30 min on 2 cores)
 
-Sweep magnitudes are fractions (0.1, 0.25, 0.5, 1) of the low end of each mechanism's
+Sweep magnitudes are fractions (0.003, 0.01, 0.03, 0.1) of the low end of each mechanism's
 draw range (its first parameter; force-dependent serial damping keeps R_SE = 0.01).
 activation_length_dependent has no continuous "off" (Hatze's dynamics replace Eq. 1), so
 it is in the confusion matrix but not in the sweep. The detection limit of a mechanism is
@@ -36,7 +36,7 @@ from hill_rig_ros.lab.mechanisms import MECHANISMS, NONE, mechanism_names  # noq
 from hill_rig_ros.model import load_config  # noqa: E402
 
 PERTURBED = ("F_max_N", "A_rel0", "B_rel0_per_s", "tau_q_s", "dU_SEE_nll", "dW_asc", "nu_PEE")
-FRACTIONS = (0.1, 0.25, 0.5, 1.0)
+FRACTIONS = (0.003, 0.01, 0.03, 0.1)
 
 
 def base_draw(rng, perturb):

@@ -335,7 +335,9 @@ _MECHS = [
             MechanismParameter(_ps("hatze.k", "1", 1.2, 20.0, log=True, doc="Hatze length constant k"),
                                off=None, start=(2.9,), draw=(2.0, 4.0)),
         ),
-        coupled=("A_rel0", "B_rel0_per_s"),
+        # Hatze's q(gamma, l_CE) scales the force with length (rho), which trades off
+        # against the force-length and PEE shapes: they are refitted in the screen too
+        coupled=("dW_asc", "nu_CE_asc", "dW_des", "nu_CE_des", "L_PEE0", "nu_PEE", "F_PEE"),
         ignores=("tau_q_s", "beta_q", "q0"),
         paper="Sect. 2.2.1 (Hatze 1977), ../shared/reference/ activationdynamics"),
 ]

@@ -19,9 +19,12 @@ Coarse to fine (docs/model-lab.md):
    the held-out trials of the cause and of ``none`` are then *simulated* at the
    leave-one-out parameters.
 
-The cause is the lowest score; ``none`` wins ties within the penalty. When the winner
-reduces to a simpler mechanism (force-dependent serial damping whose R_SE cannot be told
-from 1), the simpler one is named.
+The cause is the lowest score; ``none`` wins ties within the penalty, and also when the
+best-scored mechanism improves the in-sample fit over ``none`` by less than the BIC
+penalty (k ln N in chi^2 units: out-of-sample evidence can be carried by one group that is
+hard to predict for any model). When the winner reduces to a simpler mechanism
+(force-dependent serial damping whose R_SE cannot be told from 1), the simpler one is
+named.
 """
 from __future__ import annotations
 
@@ -254,6 +257,10 @@ def _assembled(cand: Candidate, none_fit: FitResult, base_free: Sequence[Paramet
     return prob, z, scr.residual, J
 
 
+def mech_params(name: str) -> int:
+    return len(MECHANISMS[name].parameters) if name in MECHANISMS else 0
+
+
 def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
          base_free: Sequence[ParameterSpec], top: int = 3, screen_nfev: int = 12, refine_nfev: int = 25,
          penalty: float | None = None, progress: Callable[[str], None] | None = None) -> Ranking:
@@ -313,6 +320,19 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
                          f"± {fr.sds.get('R_SE', float('nan')):.2g} cannot be told from 1, so the "
                          f"simpler {simpler} is named")
             cause = simpler
+    # significance: out-of-sample evidence alone can be carried by one hard-to-predict
+    # group (measured on null data: the light-load quick release, which the undamped
+    # model drives near the eccentric pole, gave 2.2 vs 1.4 held-out cost per residual for
+    # base and Coulomb friction at 5e-5 N); the cause must also improve the in-sample fit
+    # over none by more than the BIC penalty, ln(N) per parameter in chi^2 units
+    if mech is not None and cause != NONE:
+        n_res = cands[NONE].best_fit.residual.size
+        gain_chi2 = (cands[NONE].best_fit.cost_per_sample - cands[winner].best_fit.cost_per_sample) * n_res
+        need = mech_params(winner) * math.log(n_res)
+        if gain_chi2 < need:
+            notes.append(f"{winner} scored best out of sample but improves the in-sample fit over none by "
+                         f"only {gain_chi2:.3g} (chi^2 units) < {need:.3g} = k ln N: none")
+            cause = NONE
     # a mechanism whose parameters all sit where they switch it off is no mechanism
     if mech is not None and cause == winner:
         fr = cands[winner].best_fit
