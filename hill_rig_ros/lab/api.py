@@ -226,6 +226,15 @@ def _analyze(dataset_dir: str | Path, params: str | Path | None = None, *, free:
         disc, data_f, model_f = D.compare(trials, base_final, ext_c.fine if ext_c else None,
                                           n_draws=opts["n_draws"])
         text = D.findings(trials, disc, data_f, model_f)
+        # the paper's Fig. 11 question: what does the extended model do without the mechanism?
+        ablated_preds, ablation = None, []
+        if ext_c is not None:
+            from .select import _base_part
+            ab_spec = _base_part(ext_c.fine.spec, MECHANISMS[cause])
+            ablated_preds = pr.predict(ab_spec)
+            ab_f = {t.name: D.model_features(t, ablated_preds[pr.trial_condition[i]])
+                    for i, t in enumerate(trials) if t.mode != "isometric" and ablated_preds[pr.trial_condition[i]].ok}
+            ablation = D.ablation_findings(trials, data_f, ab_f, MECHANISMS[cause].words)
         # 4. gain on held-out trials: simulate the leave-one-out refits of both models
         gain = None
         if ext_c is not None:
@@ -261,7 +270,11 @@ def _analyze(dataset_dir: str | Path, params: str | Path | None = None, *, free:
         "penalty_per_parameter": _num(rk.penalty_per_param),
         "gain": gain,
         "discrepancies": [d.as_dict() for d in disc],
-        "findings": text,
+        "findings": ablation + text,
+        "ablation": (None if ext_c is None else
+                     {"mechanism": cause, "what": "the extended model with the mechanism switched off, "
+                                                  "all other parameters kept (Fig. 11)",
+                      "findings": ablation}),
         "parameters": _parameters(final, cause if cause != NONE else None),
         "base_fit": {"cost_per_sample": _num(base_final.cost_per_sample),
                      "parameters": {n: e.as_dict() for n, e in base_final.estimates.items()}},
@@ -281,7 +294,8 @@ def _analyze(dataset_dir: str | Path, params: str | Path | None = None, *, free:
         p.write_text(json.dumps(result, indent=2) + "\n")
     if report_dir is not None:
         from .report import write_report
-        write_report(report_dir, result, trials, pr, base_final, final if ext_c else None, rk, data_f)
+        write_report(report_dir, result, trials, pr, base_final, final if ext_c else None, rk, data_f,
+                     ablated=ablated_preds)
     if keep:
         result["_internals"] = {"trials": trials, "ranking": rk, "base": base_final,
                                 "extended": final if ext_c else None, "predictor": pr, "data_features": data_f}

@@ -32,6 +32,7 @@ from .identify import FitResult
 from .simulate import Prediction
 
 __all__ = ["TrialFeatures", "Discrepancy", "trial_features", "model_features", "compare", "findings",
+           "ablation_findings",
            "FEATURE_UNITS", "predicted_signals"]
 
 #: Feature name -> unit (what RESULT.json's "discrepancies" carry).
@@ -321,3 +322,28 @@ def findings(trials: Sequence[LabTrial], discrepancies: Sequence[Discrepancy], d
     osc = [x for x in uniq if x[1][1] == "osc"]
     rest = sorted((x for x in uniq if x[1][1] != "osc"), key=lambda x: -x[0])
     return [text for _, _, text in (osc[:max_items // 2] + rest)[:max_items]]
+
+
+def ablation_findings(trials: Sequence[LabTrial], data_f, ablated_f, mechanism: str,
+                      max_items: int = 6) -> list[str]:
+    """What the named mechanism does, in the paper's words (Fig. 11): the extended model
+    with the mechanism (``mechanism``: its name in words) switched off, all other
+    parameters kept, against the data, for the eigenoscillation after lift-off / release;
+    one line per condition, lightest first."""
+    out, seen = [], set()
+    for t in sorted((t for t in trials if t.mode != "isometric"), key=lambda t: (t.mode != "concentric", t.load_kg)):
+        if t.label in seen:
+            continue
+        seen.add(t.label)
+        d, a = data_f.get(t.name), ablated_f.get(t.name)
+        if d is None or a is None or a.oscillation is None or not a.oscillation.detected:
+            continue
+        ao, do = a.oscillation, d.oscillation
+        what = f"{t.label}: without {mechanism} the model's {ao.frequency_hz:.1f} Hz " \
+               f"eigenoscillation decays with zeta = {ao.damping_ratio:.2f} (amplitude {ao.amplitude * 1e3:.1f} mm/s)"
+        if do is not None and do.detected:
+            out.append(f"{what}, the data's ({do.frequency_hz:.1f} Hz) with zeta = {do.damping_ratio:.2f} "
+                       f"± {do.damping_ratio_sd:.2f} (amplitude {do.amplitude * 1e3:.1f} mm/s)")
+        else:
+            out.append(f"{what}; the data show no significant oscillation")
+    return out[:max_items]

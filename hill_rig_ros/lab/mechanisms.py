@@ -217,6 +217,12 @@ class Mechanism:
                       Callable[[ModelSpec, Mapping[str, float]], Mapping[str, float]]] | None = None
     nested: bool = False
     paper: str = ""
+    label: str = ""
+
+    @property
+    def words(self) -> str:
+        """Short name in words for sentences (``label`` or the name with spaces)."""
+        return self.label or self.name.replace("_", " ")
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
@@ -269,6 +275,7 @@ NONE = "none"
 _MECHS = [
     Mechanism(
         name="serial_damping_force_dependent",
+        label="force-dependent serial damping",
         description="force-dependent damping in parallel with the SEE (Eq. 23)",
         variant=Variant.SERIAL_DAMPING_FORCE_DEPENDENT,
         parameters=(
@@ -282,6 +289,7 @@ _MECHS = [
         paper="Sect. 2.2.6, Figs. 6, 11, 12"),
     Mechanism(
         name="serial_damping_constant",
+        label="constant serial damping",
         description="constant damping in parallel with the SEE (Eq. 21)",
         variant=Variant.SERIAL_DAMPING_CONSTANT,
         parameters=(MechanismParameter(_ps("muscle.d_SE_N_s_per_m", "N s/m", 0.0, 200.0, doc="d_SE (Eq. 21)"),
@@ -290,6 +298,7 @@ _MECHS = [
         paper="Sect. 2.2.5"),
     Mechanism(
         name="parallel_damping",
+        label="parallel damping",
         description="constant damping in parallel with CE and PEE (Eq. 16)",
         variant=Variant.PARALLEL_DAMPING,
         parameters=(MechanismParameter(_ps("muscle.d_PE_N_s_per_m", "N s/m", 0.0, 200.0, doc="d_PE (Eq. 16)"),
@@ -298,6 +307,7 @@ _MECHS = [
         paper="Sect. 2.2.4, Fig. 11"),
     Mechanism(
         name="external_damping",
+        label="external damping",
         description="viscous damping on the load, proportional to the MTC velocity",
         variant=Variant.EXTERNAL_DAMPING,
         parameters=(MechanismParameter(_ps("rig.d_ext_N_s_per_m", "N s/m", 0.0, 50.0, doc="d_ext (Fig. 11)"),
@@ -307,6 +317,7 @@ _MECHS = [
         paper="Sect. 3.2.3, Fig. 11"),
     Mechanism(
         name="coulomb_friction",
+        label="dry friction",
         description="dry friction on the moving load / reel (concentric, quick release)",
         extensions={},
         parameters=(MechanismParameter(_ps("extensions.coulomb_friction_N", "N", 0.0, 10.0,
@@ -317,6 +328,7 @@ _MECHS = [
         paper="set-up of Sect. 2.1.1 (reel, load stamp)"),
     Mechanism(
         name="series_compliance",
+        label="the series compliance",
         description="extra compliance of wire and reel (concentric, quick release; not isometric)",
         extensions={},
         parameters=(MechanismParameter(_ps("extensions.series_compliance_m_per_N", "m/N", 0.0, 2e-3,
@@ -327,6 +339,7 @@ _MECHS = [
         paper="set-up of Fig. 1 (isometric vs concentric path)"),
     Mechanism(
         name="activation_length_dependent",
+        label="length-dependent activation",
         description="activation rate depending on l_CE (Hatze 1977, as in Kleinbach et al. 2017)",
         extensions={"activation": Activation.HATZE},
         parameters=(

@@ -43,7 +43,7 @@ def _preds(predictor, fitres):
     return predictor.predict(fitres.spec)
 
 
-def _velocity_figure(path, trials, pr, pb, pe, ext_name):
+def _velocity_figure(path, trials, pr, pb, pe, ext_name, pa=None):
     plt = _plt()
     sel = [i for i, t in enumerate(trials) if t.mode == "concentric"]
     seen, idx = set(), []
@@ -62,7 +62,8 @@ def _velocity_figure(path, trials, pr, pb, pe, ext_name):
         m = (t.time_s >= t0 - 0.01) & (t.time_s <= t.window[1])
         ax.plot((t.time_s[m] - t0) * 1e3, t.velocity_m_per_s[m] * 1e3, "k.", ms=2, label="data")
         c = pr.trial_condition[i]
-        for preds, style, lab in ((pb, "--", "base"), (pe, "-", ext_name)):
+        for preds, style, lab in ((pb, "--", "base (fitted)"), (pe, "-", ext_name),
+                                  (pa, ":", f"{ext_name} switched off")):
             if preds is None:
                 continue
             p = preds[c]
@@ -241,7 +242,7 @@ def _fmt(v, digits=4):
 
 
 def write_report(report_dir, result: dict, trials: Sequence[LabTrial], predictor, base_fit, ext_fit,
-                 ranking, data_f) -> Path:
+                 ranking, data_f, ablated=None) -> Path:
     """Write REPORT_DIR/report.md and its figures; returns the Markdown path."""
     out = Path(report_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -249,7 +250,9 @@ def write_report(report_dir, result: dict, trials: Sequence[LabTrial], predictor
     pe = _preds(predictor, ext_fit)
     ext_name = result["cause"] if result["cause"] != "none" else None
     figs = {}
-    for name, fn in (("velocity_time.png", _velocity_figure), ("force_velocity.png", _fv_figure),
+    if _velocity_figure(out / "velocity_time.png", trials, predictor, pb, pe, ext_name, ablated):
+        figs["velocity_time.png"] = True
+    for name, fn in (("force_velocity.png", _fv_figure),
                      ("isometric_force.png", _iso_figure), ("residual_spectra.png", _spectra_figure)):
         if fn(out / name, trials, predictor, pb, pe, ext_name):
             figs[name] = True
@@ -294,7 +297,8 @@ def write_report(report_dir, result: dict, trials: Sequence[LabTrial], predictor
         L.append(f"| {k} | {_fmt(v['value'], 6)} | {_fmt(v['sd'], 2)} | {v['unit']} | "
                  f"{'yes' if v['identifiable'] else 'no: ' + v.get('reason', '')} |")
     L += ["", "## Figures", ""]
-    captions = {"velocity_time.png": "Concentric velocity vs time since lift-off (Figs. 6, 11)",
+    captions = {"velocity_time.png": "Concentric velocity vs time since lift-off: data, fitted base model, "
+                                     "extended model, extended model with the mechanism off (Figs. 6, 11)",
                 "force_velocity.png": "Quick release force-velocity (Fig. 5)",
                 "isometric_force.png": "Isometric force vs time (Fig. 7)",
                 "residual_spectra.png": "Residual spectra", "ranking.png": "Ranking",
