@@ -77,9 +77,11 @@ def run_story(out: Path, *, params: str | None = None, seed: int = 0, use_ros: b
     _say(f"cause named: {result['cause']} (margin {result.get('margin')})")
     gain = result.get("gain")
     if gain:
-        _say("held-out gain: velocity RMSE {:.4g} -> {:.4g} m/s, force RMSE {:.4g} -> {:.4g} N".format(
-            gain["velocity_rmse_base_m_per_s"], gain["velocity_rmse_extended_m_per_s"],
-            gain["force_rmse_base_N"], gain["force_rmse_extended_N"]))
+        def fmt(x):
+            return "n/a" if x is None else f"{x:.4g}"
+        _say("held-out gain: velocity RMSE {} -> {} m/s, force RMSE {} -> {} N".format(
+            *(fmt(gain.get(k)) for k in ("velocity_rmse_base_m_per_s", "velocity_rmse_extended_m_per_s",
+                                         "force_rmse_base_N", "force_rmse_extended_N"))))
     _say(f"wrote {out / 'RESULT.json'} and {out / 'report'} in {time.perf_counter() - t0:.1f} s")
     return 0 if result["cause"] else 1
 

@@ -41,6 +41,9 @@ ROS_D = 1.0 / (2.0 + math.sqrt(2.0))
 ROS_E32 = 6.0 + math.sqrt(2.0)
 
 N = 4
+# A normal 1 ms sample takes 1-20 steps and a dense segment of 3 s a few 10^4; this bound
+# turns a stalled integration (parameter sets far from Table 2) into a fast RuntimeError.
+MAX_STEPS_PER_CALL = 200_000
 H_MIN = 1e-13        # s, below this a step is taken regardless of the error (never seen in practice)
 STIFF_H = 2e-6       # s, a DOPRI5 step this small signals stiffness -> Rosenbrock
 # s, first step after a change of STIM: at rest the step grows to several ms, and a full
@@ -297,8 +300,11 @@ def advance_sampled(y, t0, t1, stim, phase, P, flags, h, rtol, stats, dt, out, p
     s0 = _slack_value(y, P)
     skip_kink = False
     n_iter = 0
-    while t < t1 and n_iter < 10_000_000:
+    while t < t1:
         n_iter += 1
+        if n_iter > MAX_STEPS_PER_CALL:
+            raise RuntimeError("integration stalled: more than MAX_STEPS_PER_CALL steps in one advance "
+                               "(stiff eccentric continuation far from Table 2; see docs/model.md)")
         last = False
         # steps while resting are capped at one sample: the lift-off time is then as accurate
         # as with one advance per sample (it is a feature the model lab reads)

@@ -167,6 +167,9 @@ class MuscleParameters(_Validated):
         except ValueError:
             raise ConfigError(f"muscle.hill_activation = {self.hill_activation!r} is unknown; allowed: "
                               + ", ".join(h.value for h in HillActivation)) from None
+        if self.L_PEE0 >= 1.0 + self.dW_des:
+            raise ConfigError(f"muscle.L_PEE0 = {self.L_PEE0!r} is out of range; allowed: L_PEE0 < 1 + dW_des "
+                              f"= {1.0 + self.dW_des:g} (Eq. 14: K_PEE needs a positive reference stretch)")
         if self.nu_SEE < 1.0:
             raise ConfigError(f"muscle.dU_SEE_nll / muscle.dU_SEE_l = {self.nu_SEE:g} (nu_SEE) is out of "
                               "range; allowed: nu_SEE >= 1 (Eq. 4 must be convex)")

@@ -173,6 +173,8 @@ def _run_dense(y, phase, P, flags, stim, release_k, rtol, out, phase_out, stats)
 def _result(rig: Rig, plan: TrialPlan, stim: np.ndarray, out: np.ndarray, phases: np.ndarray,
             lift_off: float | None, stats: dict) -> TrialResult:
     n = plan.n_samples
+    if n and (phases.min() < 0 or phases.max() > 3):
+        raise RuntimeError("simulate_trial: some samples were not written (integration did not reach them)")
     return TrialResult(
         time_s=np.arange(n) / SAMPLE_RATE_HZ, stim=stim, q=out[:, 0].copy(), l_ce_m=out[:, 1].copy(),
         l_m_m=out[:, 2].copy(), v_m_m_per_s=out[:, 3].copy(), f_mtc_N=out[:, 4].copy(),
@@ -199,7 +201,7 @@ def simulate_trial(config: Config, mode, plan: TrialPlan | None = None, *, load_
     stim = plan.stim_array()
     n = plan.n_samples
     out = np.empty((n, 6))
-    phases = np.empty(n, dtype=np.int64)
+    phases = np.full(n, -1, dtype=np.int64)
     stats = np.zeros(6)
     rk = plan.release_tick if (rig.mode is Mode.QUICK_RELEASE and plan.release_tick is not None) else -1
     loop = _run_dense if dense else _run
