@@ -22,6 +22,19 @@ def _velocity(trial) -> tuple[np.ndarray, np.ndarray]:
     return trial.time_s, np.asarray(_smooth(trial).velocity_m_per_s)
 
 
+def _finish(plt, fig, ax, path: Path, xlabel: str, ylabel: str, title: str, legend_size: int) -> Path:
+    """Label, save (PNG, 120 dpi) and close one figure; returns its path."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=legend_size, ncol=3)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]:
     """Draw velocity-time (Fig. 6), force-velocity (Fig. 5) and isometric force-time (Fig. 7)."""
     import matplotlib
@@ -47,15 +60,8 @@ def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]
         t0 = t[moving[0]]
         sel = (t >= t0 - 0.01) & (t <= t0 + 0.16)
         ax.plot((t[sel] - t0) * 1e3, v[sel], label=f"{tr.load_kg * 1e3:.0f} g")
-    ax.set_xlabel("time since lift-off (ms)")
-    ax.set_ylabel("MTC shortening velocity (m/s)")
-    ax.set_title("Concentric contractions (cf. Fig. 6)")
-    ax.legend(fontsize=7, ncol=3)
-    ax.grid(alpha=0.3)
-    paths.append(out / "fig6_concentric_velocity.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(_finish(plt, fig, ax, out / "fig6_concentric_velocity.png", "time since lift-off (ms)", "MTC shortening velocity (m/s)", "Concentric contractions (cf. Fig. 6)",
+                         legend_size=7))
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     seen = set()
@@ -71,28 +77,14 @@ def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]
         t_peak = t[win][np.argmax(v[win])]
         after = (t >= tr.release_time_s + 0.002) & (t <= t_peak + 0.01)
         ax.plot(v[after], force[after], label=f"{tr.load_kg * 1e3:.0f} g")
-    ax.set_xlabel("MTC shortening velocity (m/s)")
-    ax.set_ylabel("MTC force m (g + a) (N)")
-    ax.set_title("Quick release (cf. Fig. 5)")
-    ax.legend(fontsize=7, ncol=3)
-    ax.grid(alpha=0.3)
-    paths.append(out / "fig5_quick_release_force_velocity.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(_finish(plt, fig, ax, out / "fig5_quick_release_force_velocity.png", "MTC shortening velocity (m/s)", "MTC force m (g + a) (N)", "Quick release (cf. Fig. 5)",
+                         legend_size=7))
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for tr in trials:
         if tr.mode != "isometric" or tr.force_N is None:
             continue
         ax.plot(tr.time_s, tr.force_N, lw=0.8, label=f"{tr.mtc_length_m * 1e3:.1f} mm")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("transducer force (N)")
-    ax.set_title("Isometric contractions (cf. Fig. 7)")
-    ax.legend(fontsize=6, ncol=3)
-    ax.grid(alpha=0.3)
-    paths.append(out / "fig7_isometric_force.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    paths.append(_finish(plt, fig, ax, out / "fig7_isometric_force.png", "time (s)", "transducer force (N)", "Isometric contractions (cf. Fig. 7)",
+                         legend_size=6))
     return paths
