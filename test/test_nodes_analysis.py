@@ -4,19 +4,16 @@ References: the offline smoother of hill_rig_ros.analysis.smoothing run on the r
 record (the online estimator is documented as its fixed-lag version: the same kernel
 truncated to +-lag, the same boundary rows at an onset, exact smoothing at the end); the
 rig's true model states (publish_states) for the physics; the rig's phase per sample for
-validity. Fresh Context per test, bounded spinning, discovery OFF.
+validity. The ``ros`` fixture of test/conftest.py: fresh Context per test, bounded
+spinning, discovery OFF.
 """
 import json
-import os
-import tempfile
 import time
 
 import numpy as np
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
@@ -25,12 +22,8 @@ from hill_rig_ros.instruments import Encoder  # noqa: E402
 from hill_rig_ros.model import TrialPlan, load_config, simulate_trial  # noqa: E402
 from hill_rig_ros.nodes.analysis_node import AnalysisNode, phase_at  # noqa: E402
 from hill_rig_ros.nodes.interfaces import contract  # noqa: E402
-from hill_rig_ros.nodes.rig_node import RigNode  # noqa: E402
-from hill_rig_ros.protocol import rows_from_batch  # noqa: E402
 
 pytestmark = pytest.mark.ros
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
-os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="hill_rig_ros-ros-log-"))
 C = contract()
 T = C.msg_type
 DEEP = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE,
@@ -42,18 +35,12 @@ def _stamp(m):
     return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
 
 
-class Bench:
-    """Context + executor + a test node that records the analysis outputs."""
+class Outputs:
+    """What the analysis node published (deep reliable subscriptions of the probe node)."""
 
-    def __init__(self):
-        self.ctx = Context()
-        rclpy.init(context=self.ctx)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.nodes = []
-        self.node = self.add(rclpy.create_node("analysis_test", context=self.ctx))
+    def __init__(self, ros):
         self.out = {"v": [], "a": [], "f": []}
-        self.rows = []
-        sub = self.node.create_subscription
+        sub = ros.node.create_subscription
         sub(T("geometry_msgs/msg/TwistStamped"), "/rig_analysis/velocity",
             lambda m: self.out["v"].append((_stamp(m), m.twist.linear.z)), DEEP)
         sub(T("geometry_msgs/msg/AccelStamped"), "/rig_analysis/acceleration",
@@ -61,66 +48,36 @@ class Bench:
         sub(T("geometry_msgs/msg/WrenchStamped"), "/rig_analysis/force",
             lambda m: self.out["f"].append((_stamp(m), m.wrench.force.x)), DEEP)
 
-    def add(self, n):
-        self.nodes.append(n)
-        self.ex.add_node(n)
-        return n
-
-    def spin_until(self, pred, timeout_s=10.0):
-        end = time.monotonic() + timeout_s
-        while not pred():
-            if time.monotonic() > end:
-                return False
-            self.ex.spin_once(timeout_sec=0.01)
-        return True
-
-    def outputs(self):
+    def arrays(self):
         s = np.array([q[0] for q in self.out["v"]], dtype=np.int64)
         return (s, np.array([q[1] for q in self.out["v"]]),
                 np.array([q[1] for q in self.out["a"]]), np.array([q[1] for q in self.out["f"]]))
 
-    def close(self):
-        for n in reversed(self.nodes):
-            self.ex.remove_node(n)
-            n.destroy_node()
-        self.ex.shutdown(timeout_sec=1.0)
-        rclpy.shutdown(context=self.ctx)
-
 
 @pytest.fixture
-def bench():
-    b = Bench()
-    try:
-        yield b
-    finally:
-        b.close()
+def bench(ros):
+    """The conftest ``ros`` bench with the analysis outputs recorded (``bench.out``)."""
+    ros.out = Outputs(ros)
+    return ros
 
 
 def run_rig_trial(b, input_, **params):
-    base = dict(realtime_factor=0.0, publish_states=True, variant=VARIANT)
+    base = dict(publish_states=True, variant=VARIANT)
     base.update(params)
-    rig = b.add(RigNode(context=b.ctx, qos={"sensor_data": DEEP}, parameter_overrides=[
-        Parameter(k.replace("plan_", "plan.", 1) if k.startswith("plan_") else k, value=v)
-        for k, v in base.items()]))
+    rig = b.rig(qos={"sensor_data": DEEP}, **base)
     an = b.add(AnalysisNode(context=b.ctx, qos={"sensor_data": DEEP},
-                            parameter_overrides=[Parameter("input", value=input_)]))
-    C.subscribe_to(b.node, "rig", "samples", lambda m: b.rows.append(rows_from_batch(
-        m.layout.dim[1].label, m.layout.dim[0].size, m.layout.dim[1].size, m.data)))
+                            parameter_overrides=b.overrides({"input": input_})))
+    rec = b.record()
     enc = input_ == "encoder"
     assert b.spin_until(lambda: rig.pub_samples.get_subscription_count() >= (1 if enc else 2)
                         and an._state is not None
                         and rig.pub_encoder.get_subscription_count() >= (1 if enc else 0), 5.0)
     time.sleep(0.1)
-    cli = b.node.create_client(T("std_srvs/srv/Trigger"), "/rig/start_trial")
-    assert cli.wait_for_service(timeout_sec=5.0)
-    fut = cli.call_async(T("std_srvs/srv/Trigger").Request())
-    assert b.spin_until(fut.done, 5.0) and fut.result().success
+    assert b.start_trial().success
     n = int(round(base.get("plan_duration_s", 1.2) * 1000))
-    assert b.spin_until(lambda: min(len(v) for v in b.out.values()) >= n, 20.0), \
-        {k: len(v) for k, v in b.out.items()}
-    names = b.rows[0][0]
-    a = np.concatenate([r[1] for r in b.rows])
-    return an, {c: a[:, i] for i, c in enumerate(names)}
+    assert b.spin_until(lambda: min(len(v) for v in b.out.out.values()) >= n, 20.0), \
+        {k: len(v) for k, v in b.out.out.items()}
+    return an, rec.table()
 
 
 @pytest.mark.parametrize("mode,load,input_", [
@@ -135,7 +92,7 @@ def test_online_estimate_matches_offline_smoothing(bench, mode, load, input_):
     release = 0.3 if mode == "quick_release" else -1.0
     an, tab = run_rig_trial(bench, input_, mode=mode, load_kg=load, plan_stim_duration_s=0.6,
                             plan_release_s=release, plan_duration_s=0.6)
-    stamps, v, a, f = bench.outputs()
+    stamps, v, a, f = bench.out.arrays()
     n = 600
     assert stamps.size == n and an.gaps == 0
     np.testing.assert_array_equal(stamps, tab["k_device"].astype(np.int64) * 1_000_000)
@@ -165,7 +122,7 @@ def test_force_only_while_the_load_moves(bench):
     issue's accuracy from 10 ms after lift-off)."""
     an, tab = run_rig_trial(bench, "samples", mode="concentric", load_kg=0.4,
                             plan_stim_duration_s=0.5, plan_duration_s=0.6)
-    _, _, _, f = bench.outputs()
+    _, _, _, f = bench.out.arrays()
     free = tab["phase"] == C.phase_codes["free"]
     k_lift = int(np.argmax(free))
     assert k_lift > 5  # rests first
@@ -179,18 +136,14 @@ def test_force_only_while_the_load_moves(bench):
 
 
 def test_isometric_publishes_nothing(bench):
-    rig = bench.add(RigNode(context=bench.ctx, parameter_overrides=[
-        Parameter("realtime_factor", value=0.0), Parameter("mode", value="isometric"),
-        Parameter("plan.duration_s", value=0.2)]))
+    rig = bench.rig(mode="isometric", plan_duration_s=0.2)
     an = bench.add(AnalysisNode(context=bench.ctx, parameter_overrides=[
         Parameter("input", value="samples")]))
     assert bench.spin_until(lambda: an._state is not None, 5.0)
-    cli = bench.node.create_client(T("std_srvs/srv/Trigger"), "/rig/start_trial")
-    assert cli.wait_for_service(timeout_sec=5.0)
-    cli.call_async(T("std_srvs/srv/Trigger").Request())
+    assert bench.start_trial().success
     assert bench.spin_until(lambda: rig.state()["status"] == "done", 5.0)
     bench.spin_until(lambda: False, 0.2)
-    assert an.published == 0 and not bench.out["v"]
+    assert an.published == 0 and not bench.out.out["v"]
 
 
 def test_encoder_input_lost_sample_restarts_the_estimate(bench):
@@ -227,9 +180,9 @@ def test_encoder_input_lost_sample_restarts_the_estimate(bench):
         m.header.stamp.sec, m.header.stamp.nanosec = ns // 10**9, ns % 10**9
         pub_enc.publish(m)
         if k % 50 == 0:
-            bench.ex.spin_once(timeout_sec=0.0)
-    assert bench.spin_until(lambda: len(bench.out["a"]) >= 499, 10.0)
-    stamps, v, a, f = bench.outputs()
+            bench.executor.spin_once(timeout_sec=0.0)
+    assert bench.spin_until(lambda: len(bench.out.out["a"]) >= 499, 10.0)
+    stamps, v, a, f = bench.out.arrays()
     assert an.gaps == 1 and stamps.size == 499
     ks = (stamps - epoch) // 1_000_000 - k0
     np.testing.assert_array_equal(ks, np.delete(np.arange(500), drop))

@@ -1,8 +1,8 @@
 """The rig node as a ROS 2 device (issue 3, sections 1 and 5).
 
-Launch-free, following rclpy's own tests: a fresh Context per test, explicit bounded
-spin_once(timeout_sec=...), teardown that destroys the nodes and shuts the context down;
-discovery range OFF (test/conftest.py) so concurrent runs never cross-talk.
+Launch-free, following rclpy's own tests: the ``ros`` fixture of test/conftest.py (a fresh
+Context per test, explicit bounded spin_once(timeout_sec=...), teardown that destroys the
+nodes and shuts the context down; discovery range OFF so concurrent runs never cross-talk).
 
 Independent references: the core's whole-trial simulator ``simulate_trial`` (a second
 code path: compiled loop vs. the rig's 1 ms stepper driven over ROS), the instrument
@@ -13,7 +13,6 @@ and rclpy's documented parameter behaviour.
 import json
 import math
 import os
-import tempfile
 import time
 
 import numpy as np
@@ -21,7 +20,6 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
@@ -29,11 +27,9 @@ from hill_rig_ros.instruments import instrument_readings  # noqa: E402
 from hill_rig_ros.model import TrialPlan, load_config, simulate_trial  # noqa: E402
 from hill_rig_ros.nodes.interfaces import contract, resolve  # noqa: E402
 from hill_rig_ros.nodes.rig_node import RigNode  # noqa: E402
-from hill_rig_ros.protocol import noise_seed_for, rows_from_batch  # noqa: E402
+from hill_rig_ros.protocol import noise_seed_for  # noqa: E402
 
 pytestmark = pytest.mark.ros
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
-os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="hill_rig_ros-ros-log-"))
 
 C = contract()
 T = C.msg_type
@@ -44,101 +40,12 @@ DEEP = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE,
 RES_M = 0.1 / 20000  # Sect. 2.1.1: 20000 counts per revolution of a 100 mm reel
 
 
-class Harness:
-    """One Context, its nodes, one executor spun only by the test (bounded)."""
-
-    def __init__(self):
-        self.ctx = Context()
-        rclpy.init(context=self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.nodes = []
-        self.node = self.add(rclpy.create_node("rig_test", context=self.ctx))
-
-    def add(self, node):
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        return node
-
-    def rig(self, qos=None, **params):
-        params.setdefault("realtime_factor", 0.0)
-        overrides = [Parameter(k.replace("plan_", "plan.", 1) if k.startswith("plan_") else k,
-                               value=v) for k, v in params.items()]
-        return self.add(RigNode(context=self.ctx, qos=qos, parameter_overrides=overrides))
-
-    def spin_until(self, pred, timeout_s=10.0):
-        end = time.monotonic() + timeout_s
-        while not pred():
-            if time.monotonic() > end:
-                return False
-            self.executor.spin_once(timeout_sec=0.01)
-        return True
-
-    def call(self, srv_type, name, request, timeout_s=5.0):
-        cli = self.node.create_client(srv_type, name)
-        assert cli.wait_for_service(timeout_sec=timeout_s), name
-        fut = cli.call_async(request)
-        assert self.spin_until(fut.done, timeout_s), f"no answer from {name}"
-        self.node.destroy_client(cli)
-        return fut.result()
-
-    def start_trial(self):
-        return self.call(T("std_srvs/srv/Trigger"), "/rig/start_trial", T("std_srvs/srv/Trigger").Request())
-
-    def trigger(self, data):
-        return self.call(T("std_srvs/srv/SetBool"), "/rig/trigger", T("std_srvs/srv/SetBool").Request(data=data))
-
-    def reset(self):
-        return self.call(T("std_srvs/srv/Trigger"), "/rig/reset", T("std_srvs/srv/Trigger").Request())
-
-    def close(self):
-        for n in reversed(self.nodes):
-            self.executor.remove_node(n)
-            n.destroy_node()
-        self.executor.shutdown(timeout_sec=1.0)
-        rclpy.shutdown(context=self.ctx)
-
-
-@pytest.fixture
-def ros():
-    h = Harness()
-    try:
-        yield h
-    finally:
-        h.close()
-
-
-class Collector:
-    """Collects rig/samples rows and rig/state messages."""
-
-    def __init__(self, h, qos=None):
-        self.rows, self.states = [], []
-        self.names = None
-        C.subscribe_to(h.node, "rig", "samples", self._samples, qos_overrides=qos)
-        C.subscribe_to(h.node, "rig", "state", lambda m: self.states.append(json.loads(m.data)))
-
-    def _samples(self, msg):
-        d = msg.layout.dim
-        self.names, rows = rows_from_batch(d[1].label, d[0].size, d[1].size, msg.data)
-        self.rows.append(rows)
-
-    def table(self, trial):
-        a = np.concatenate(self.rows)
-        a = a[a[:, self.names.index("trial")] == trial]
-        return {n: a[:, i] for i, n in enumerate(self.names)}
-
-    def final(self, trial):
-        for s in reversed(self.states):
-            if s["trial"] == trial and s["status"] in ("done", "aborted"):
-                return s
-        return None
-
-
 def run_trial(h, col, trial=1, timeout_s=30.0):
     res = h.start_trial()
     assert res.success, res.message
     assert h.spin_until(lambda: col.final(trial) is not None, timeout_s), "trial did not end"
     n = col.final(trial)["plan"]["n_samples"]
-    assert h.spin_until(lambda: sum(len(r) for r in col.rows) >= n, 5.0)
+    assert h.spin_until(lambda: col.n_rows >= n, 5.0)
     return col.table(trial), col.final(trial)
 
 
@@ -196,7 +103,7 @@ def test_1khz_stamps_strictly_increasing_without_gaps(ros):
     on the device clock (per-sample encoder topic, batch record and /clock agree)."""
     ros.rig(qos={"sensor_data": DEEP, "clock": DEEP}, mode="concentric", load_kg=0.2,
             plan_duration_s=0.4, plan_stim_duration_s=0.3)
-    col = Collector(ros)
+    col = ros.record()
     stamps, clock = [], []
     ros.node.create_subscription(T("sensor_msgs/msg/JointState"), "/rig/encoder",
                                  lambda m: stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), DEEP)
@@ -233,7 +140,7 @@ def test_isometric_force_matches_core_simulation_within_resolution(ros):
 
     ros.rig(mode="isometric", length_m=L, transducer_noise_sd_N=0.0, plan_stim_on_s=0.1,
             plan_stim_duration_s=0.4, plan_duration_s=0.6)
-    col = Collector(ros)
+    col = ros.record()
     tab, final = run_trial(ros, col)
     np.testing.assert_array_equal(tab["stim"], ref.stim)
     err = np.abs(tab["force_N"] - ref.f_mtc_N)
@@ -254,7 +161,7 @@ def test_isometric_noisy_force_equals_vectorised_instruments(ros):
     ref = simulate_trial(cfg, "isometric", plan)
     ros.rig(mode="isometric", seed=7, publish_states=True, plan_stim_on_s=0.05,
             plan_stim_duration_s=0.2, plan_duration_s=0.3)
-    col = Collector(ros)
+    col = ros.record()
     tab, final = run_trial(ros, col)
     assert final["config"]["noise_seed"] == noise_seed_for(7, 1)
     np.testing.assert_allclose(tab["f_mtc_N"], ref.f_mtc_N, rtol=0, atol=2e-3)
@@ -285,7 +192,7 @@ def test_encoder_5um_counts_sign_and_exact_timing(ros, mode, load):
             publish_states=True)
     ros.node.create_subscription(T("sensor_msgs/msg/JointState"), "/rig/encoder",
                                  lambda m: pos.append(m.position[0]), DEEP)
-    col = Collector(ros)
+    col = ros.record()
     assert ros.spin_until(lambda: ros.nodes[1].pub_encoder.get_subscription_count() > 0, 5.0)
     tab, final = run_trial(ros, col)
     # the rig's own true height, quantised to 5 um counts (start half-way between edges)
@@ -352,7 +259,7 @@ def test_trigger_and_reset_quick_release(ros):
 
 def test_reset_aborts_a_running_trial_and_start_is_refused_meanwhile(ros):
     rig = ros.rig(realtime_factor=1.0, mode="concentric", plan_duration_s=30.0)
-    col = Collector(ros)
+    col = ros.record()
     assert ros.start_trial().success
     assert ros.spin_until(lambda: rig.state()["status"] == "running", 5.0)
     r = ros.start_trial()
@@ -370,7 +277,7 @@ def test_live_commands_during_a_trial(ros):
     """Live STIM and release act at the next tick and are recorded as applied."""
     rig = ros.rig(realtime_factor=1.0, mode="quick_release", load_kg=0.1,
                   plan_stim_duration_s=0.0, plan_duration_s=0.6)
-    col = Collector(ros)
+    col = ros.record()
     pub = C.publish_to(ros.node, "rig", "stimulation")
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0, 5.0)
     assert ros.start_trial().success

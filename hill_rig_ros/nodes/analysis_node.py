@@ -23,14 +23,13 @@ import sys
 from collections import deque
 from typing import Any, Mapping
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from ..analysis.smoothing import force_from_motion
 from ..protocol import rows_from_batch
 from .interfaces import contract
+from .runner import spin_node
 
 NODE = "rig_analysis"
 _FREE = "free"
@@ -234,26 +233,10 @@ class AnalysisNode(Node):
 
 def main(args=None) -> int:
     """``analysis_node`` / ``ros2 run hill_rig_ros analysis_node [--ros-args -p input:=samples]``."""
-    rclpy.init(args=args)
-    node = None
-    rc = 0
-    try:
-        node = AnalysisNode()
+    def announce(node) -> None:
         node.get_logger().info(f"input {node.input} of {node.rig}; estimates lag the input "
                                "by the smoother's lag (see ~/velocity stamps)")
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f"analysis_node: {exc}", file=sys.stderr)
-        rc = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    return spin_node("analysis_node", AnalysisNode, args=args, before_spin=announce)
 
 
 if __name__ == "__main__":

@@ -35,16 +35,15 @@ import threading
 import time
 from typing import Any, Mapping
 
-import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from ..instruments import InstrumentSet
 from ..model import Extensions, Mode, Rig, load_config
 from ..protocol import make_plan, noise_seed_for, plan_dict
 from .interfaces import contract
+from .runner import spin_node
 
 NODE = "rig"
 _MODEL_KEYS = ("mode", "load_kg", "length_m", "variant", "coulomb_friction_N",
@@ -800,34 +799,20 @@ class RigNode(Node):
         self.pub_diag.publish(msg)
 
 
+def _executor_priority(node: RigNode) -> None:
+    """With rt_priority > 1 in real time, the executor thread runs SCHED_FIFO one below
+    the device loop: it must not be preempted by ordinary processes while it holds the GIL."""
+    prio = int(node.get_parameter("rt_priority").value)
+    if prio > 1 and node.realtime_factor > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio - 1))
+        except (PermissionError, OSError):
+            pass
+
+
 def main(args=None) -> int:
     """``rig_node`` / ``ros2 run hill_rig_ros rig_node [--ros-args -p mode:=isometric ...]``."""
-    rclpy.init(args=args)
-    node = None
-    rc = 0
-    try:
-        node = RigNode()
-        prio = int(node.get_parameter("rt_priority").value)
-        if prio > 1 and node.realtime_factor > 0:
-            # the executor thread too (below the loop): holding the GIL it must not be
-            # preempted by ordinary processes while the loop waits for it
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio - 1))
-            except (PermissionError, OSError):
-                pass
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:  # bad start-up parameters: say why, exit non-zero
-        print(f"rig_node: {exc}", file=sys.stderr)
-        rc = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    return spin_node("rig_node", RigNode, args=args, before_spin=_executor_priority)
 
 
 if __name__ == "__main__":
