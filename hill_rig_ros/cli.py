@@ -113,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-ros", action="store_true", help="simulate the protocol offline instead of through ROS")
     p.set_defaults(func=_cmd_main)
 
+    __import__("hill_rig_ros.import_cli", fromlist=["_"]).add_subcommand(sub)  # hill-rig import
     try:  # the model lab registers its own subcommands (analyze, make-dataset)
         from .lab.cli import add_subcommands
     except ImportError:

@@ -475,6 +475,8 @@ def read_dataset(directory: str | os.PathLike, *, include_simulation: bool = Fal
             warnings.warn(f"{exc}; pair skipped", stacklevel=2)
             continue
         fmt = doc.get("format") if isinstance(doc, dict) else None
+        if isinstance(fmt, str) and fmt.startswith("hill-rig-curve/"):
+            continue  # a measured curve (io/curve.py, read_items): not a trial, no warning
         if not (isinstance(fmt, str) and fmt.startswith("hill-rig-trial/")):
             warnings.warn(f"{json_path}: not a hill-rig trial (format {fmt!r}), pair skipped",
                           stacklevel=2)
