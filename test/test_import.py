@@ -145,7 +145,7 @@ def _foreign(result, readings, path: Path, *, rate_div: int = 2, ttl_hz: float =
     t = result.time_s[::rate_div]
     pos_mm = -(readings["encoder_counts"] * 5e-6 * 1e3)[::rate_div]
     force = readings["force_N"]
-    f_mN = (force[::rate_div] * 1e3) if force is not None else np.zeros(t.size)
+    f_mN = (force[::rate_div] * 1e3) if force is not None else np.full(t.size, np.nan)   # empty cells
     on = result.plan.stim_on_s
     off = on + result.plan.stim_duration_s
     ph = (t - on) * ttl_hz
@@ -155,7 +155,7 @@ def _foreign(result, readings, path: Path, *, rate_div: int = 2, ttl_hz: float =
         fh.write("# exported by another lab's DAQ\n")
         fh.write("t_ms\tpos_mm\tF_mN\tttl\n")
         for row in zip(t * 1e3, pos_mm, f_mN, ttl):
-            fh.write("\t".join(f"{x:.6f}" for x in row) + "\n")
+            fh.write("\t".join("" if np.isnan(x) else f"{x:.6f}" for x in row) + "\n")
     return {"t": t, "pos_m": -pos_mm * 1e-3}
 
 
@@ -222,6 +222,7 @@ def test_foreign_recordings_import_and_round_trip(foreign, tmp_path):
             assert bound < 0.02 * np.ptp(res.height_m)
             assert np.abs(tr.position_m[:n] - res.height_m[:n]).max() <= bound + 5e-6 + 1e-12
             assert np.array_equal(tr.encoder_counts[:n:2], rd["encoder_counts"][:n:2])
+            assert tr.force_N is None                                        # empty column: no readings
     assert trials["qr"].release_time_s == pytest.approx(0.42)
     assert "interpolation_error" in rep.summary() or "error <=" in rep.summary()
 
@@ -283,7 +284,6 @@ def test_good_small_recording_imports(tmp_path):
     ("header_only", r"r\.csv: no data rows after the header \(line 1\)"),
     ("field_count", r"r\.csv: line 6 \(row 4\) has 3 fields, expected 4"),
     ("gap", r"r\.csv: line 22 \(row 20\), column 't_ms': a gap of"),
-    ("ttl_high_at_start", r"r\.csv: line 2 \(row 0\), column 'ttl': the TTL channel is high at the first sample"),
     ("no_stim", r"r\.csv: column 'ttl': the TTL channel is constant"),
 ])
 def test_bad_recordings_are_named(tmp_path, case, pattern):
@@ -320,15 +320,21 @@ def test_bad_recordings_are_named(tmp_path, case, pattern):
             c = rows[k].split(",")
             c[0] = str(float(c[0]) + 50.0)
             rows[k] = ",".join(c)
-    elif case == "ttl_high_at_start":
-        c = rows[0].split(",")
-        c[3] = "5.0"
-        rows[0] = ",".join(c)
     elif case == "no_stim":
         rows = [",".join(r.split(",")[:3] + ["0.0"]) for r in rows]
     p = _write(tmp_path / "r.csv", "\n".join([head] + rows) + ("\n" if rows or head else ""))
     with pytest.raises(ImportFailure, match=pattern):
         recording_to_trial(p, **KW)
+
+
+def test_ttl_high_at_the_first_sample_starts_the_stimulation_there(tmp_path):
+    rows = [f"{k}.0,{-0.005 * k},0.0,{5.0 if k < 30 and k % 4 in (0, 1) else 0.0}" for k in range(40)]
+    p = _write(tmp_path / "r.csv", "\n".join([HEAD] + rows) + "\n")
+    ti = recording_to_trial(p, **KW)
+    st = ti.report["stimulation"]
+    assert st["starts_high"] and st["pulse_rate_hz"] == pytest.approx(250.0)
+    assert ti.meta["stim_on_s"] == 0.0 and ti.meta["stim_duration_s"] == pytest.approx(0.032)  # 28 ms + 1 period
+    assert any("high at the first sample" in a for a in ti.meta["import"]["assumptions"])
 
 
 def test_bad_maps_and_settings(tmp_path):

@@ -293,17 +293,20 @@ def stimulation_from_ttl(tab: Table, x: np.ndarray, t: np.ndarray, col: str,
         raise ImportFailure(f"{tab.path}: column {col!r}: threshold {thr!r} outside the channel's range "
                             f"[{lo!r}, {hi!r}]")
     up, dn = _edges(x, t, thr)
-    if x[0] >= thr:
-        raise ImportFailure(f"{tab.path}: line {_line(tab, 0)} (row 0), column {col!r}: the TTL channel is "
-                            f"high at the first sample; the record must start before the stimulation")
+    starts_high = bool(x[0] >= thr)
+    if starts_high:  # the record starts with the stimulation (the rig's concentric and quick-release trials)
+        up = np.concatenate([[t[0]], up])
     if up.size == 0:
         raise ImportFailure(f"{tab.path}: column {col!r}: no rising edge above {thr:g}")
     if up.size == 1:
         off = float(dn[0]) if dn.size else float(t[-1])
         return {"source": "ttl_gate", "on_s": float(up[0]), "off_s": off, "pulse_rate_hz": None,
+                "starts_high": starts_high,
                 "n_pulses": 1, "threshold": thr, "edge_uncertainty_s": float(np.max(np.diff(t)))}
     iv = np.diff(up)
     period = float(np.median(iv))
+    if starts_high and up.size > 2:  # the first pulse may have begun before the record
+        up[0] = max(float(t[0]), float(up[1]) - period)
     gap = np.flatnonzero(iv > 1.5 * period)
     if gap.size:
         k = int(np.searchsorted(t, up[gap[0] + 1]))
@@ -313,7 +316,7 @@ def stimulation_from_ttl(tab: Table, x: np.ndarray, t: np.ndarray, col: str,
     return {"source": "ttl_pulse_train", "on_s": float(up[0]), "off_s": float(up[-1] + period),
             "pulse_rate_hz": 1.0 / period, "pulse_period_jitter_s": float(np.max(np.abs(iv - period))),
             "pulse_width_s": float(np.median(widths)) if widths else None, "n_pulses": int(up.size),
-            "threshold": thr, "edge_uncertainty_s": float(np.max(np.diff(t)))}
+            "threshold": thr, "edge_uncertainty_s": float(np.max(np.diff(t))), "starts_high": starts_high}
 
 
 def stimulation_from_level(tab: Table, x: np.ndarray, t: np.ndarray, col: str) -> dict:
@@ -495,6 +498,9 @@ def recording_to_trial(path: str | os.PathLike, maps: Sequence[ColumnMap] = (), 
     if sm.unit == "ttl":
         st = stimulation_from_ttl(tab, s_raw * sm.scale, t, sm.column, side.get("stim_threshold"))
         level = _setting("stim_level", cli, side, 1.0)
+        if st["starts_high"]:
+            assumptions.append("the TTL channel is high at the first sample: the stimulation began at or "
+                               "before the record start, whose first row is taken as its onset")
         if _setting("stim_level", cli, side) is None:
             assumptions.append("stimulation level STIM = 1 while the TTL channel stimulates (supramaximal, as "
                                "in the paper); give stim_level to change it")
@@ -556,6 +562,10 @@ def recording_to_trial(path: str | os.PathLike, maps: Sequence[ColumnMap] = (), 
     if "force" in cmap:
         fm = cmap["force"]
         f_raw = tab.column(fm.column, "force")
+        if np.isnan(f_raw).all() and mode != "isometric":
+            f_raw = None   # an empty column: no transducer in line (as on the paper's rig)
+            assumptions.append(f"force column {fm.column!r} is empty throughout: no force readings")
+    if "force" in cmap and f_raw is not None:
         _no_nan(tab, f_raw, fm.column, allow_single=True)
         f = f_raw * fm.factor
         force = to_grid(f, "force_N")
