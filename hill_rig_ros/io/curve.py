@@ -33,7 +33,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..instruments.encoder import MODES
-from .recording import (_NAME_RE, _atomic_write, _fsync_dir, _load_json, _plain, read_trial)
+from .recording import _atomic_write, _fsync_dir, read_trial
+from .recording_schema import _NAME_RE, _load_json, _plain
 
 __all__ = ["CURVE_FORMAT", "OBSERVABLES", "ALIGNMENTS", "CURVE_COLUMN_UNITS", "Curve",
            "write_curve", "read_curve", "read_curves", "read_items"]
