@@ -11,7 +11,13 @@
     with a model lab that finds what a model gets wrong.
   </description>
   <maintainer email="hill-rig@example.org">hill_rig_ros maintainers</maintainer>
-  <license>Apache-2.0</license>
+  <license file="LICENSE">Apache-2.0</license>
+
+  <!-- The project's addresses. example.org, like the maintainer address above, stands for
+       the host the package is published on: set the real ones there before a release. -->
+  <url type="website">https://example.org/hill_rig_ros</url>
+  <url type="repository">https://example.org/hill_rig_ros.git</url>
+  <url type="bugtracker">https://example.org/hill_rig_ros/issues</url>
 
   <!-- ROS interfaces used by the nodes (hill_rig_ros/nodes). -->
   <exec_depend>rclpy</exec_depend>

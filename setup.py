@@ -1,7 +1,7 @@
 """Build script of the ament_python package hill_rig_ros.
 
 Works for both ways of installing it:
-- `pip install .[ros,test]` (what ./scripts/main and ./scripts/test do, into .venv):
+- `pip install .[ros,test,bag,cluster]` (what ./scripts/main and ./scripts/test do, into .venv):
   pip ignores setup.cfg's script_dir, so the `ros2 run` executables are shipped as
   data_files into <prefix>/lib/hill_rig_ros/, next to the ament index marker;
 - `colcon build` on a ROS 2 install: the same data_files, plus setup.cfg's script_dir.
@@ -52,7 +52,7 @@ def tree(src_dir, dest_dir):
 share = os.path.join("share", PACKAGE)
 data_files = [
     ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
-    (share, ["package.xml"]),
+    (share, ["package.xml", "LICENSE", "CHANGELOG.rst"]),
     ("lib/" + PACKAGE, ["scripts/ros_lib/" + name for name in ROS_EXECUTABLES]),
 ]
 data_files += tree("config", os.path.join(share, "config"))
@@ -97,6 +97,17 @@ setup(
         "test": [
             "pytest>=8.0,<10",
             "pytest-timeout>=2.3,<3",
+        ],
+        # Trials as rosbag2 (MCAP) folders, hill_rig_ros/io/bag.py: pure Python, with a
+        # ROS 2 Kilted type store. CI runs 0.11.9.
+        "bag": [
+            "rosbags>=0.11,<0.12",
+        ],
+        # Many lab analyses on Dask distributed, hill_rig_ros/lab/batch.py (CalVer: bounded
+        # below the next monthly release after the one CI runs, 2026.11.0).
+        "cluster": [
+            "dask>=2025.1,<2026.12",
+            "distributed>=2025.1,<2026.12",
         ],
     },
     entry_points={

@@ -45,6 +45,9 @@ ROSDEP_KEY = {
 # The rmw is the ROS user's choice (any installed one works); the wheel is needed only
 # because rclpy from PyPI cannot import without an rmw wheel.
 NOT_A_PACKAGE_XML_DEPENDENCY = {"ros-kilted-rmw-fastrtps-cpp"}
+# Optional extras (pip only, no rosdep keys): rosbag2 recordings and the cluster engine.
+# colcon users pip-install them if they want them (docs/recording-format.md, docs/cluster.md).
+OPTIONAL_EXTRAS = {"bag", "cluster"}
 
 pytestmark = pytest.mark.skipif(
     not os.environ.get("AMENT_PREFIX_PATH"),
@@ -90,7 +93,9 @@ def test_ament_index_finds_the_package_in_this_prefix(prefix):
 
 def test_share_directory_holds_package_xml_config_and_msg_defs(prefix, share):
     assert share.resolve() == (prefix / "share" / PACKAGE).resolve()
-    assert sha256(share / "package.xml") == sha256(REPO / "package.xml")
+    for name in ("package.xml", "LICENSE", "CHANGELOG.rst"):
+        assert (share / name).is_file(), f"{name} not installed in {share}"
+        assert sha256(share / name) == sha256(REPO / name), f"{share / name} differs"
     for sub in ("config", "msg_defs"):
         src_files = [p for p in (REPO / sub).rglob("*") if p.is_file() and "__pycache__" not in p.parts]
         for src in src_files:
@@ -182,7 +187,7 @@ def test_package_xml_declares_what_setup_py_needs(dist):
     for req in dist.requires:
         name = re.match(r"[A-Za-z0-9._-]+", req).group(0).lower()
         extra = re.search(r'extra\s*==\s*"([^"]+)"', req)
-        if name in NOT_A_PACKAGE_XML_DEPENDENCY:
+        if name in NOT_A_PACKAGE_XML_DEPENDENCY or (extra and extra.group(1) in OPTIONAL_EXTRAS):
             continue
         if name.startswith("ros-kilted-"):
             key = name[len("ros-kilted-"):].replace("-", "_")
@@ -286,3 +291,76 @@ def test_pytest_runs_with_the_isolated_ros_environment():
     log_dir = Path(os.environ["ROS_LOG_DIR"])
     assert log_dir.is_dir() and log_dir != Path.home() / ".ros" / "log"
     assert 0 <= int(os.environ["ROS_DOMAIN_ID"]) <= 232
+
+
+# --- package hygiene a ROS user checks first (issue 10, section 2) ----------------------
+
+def test_license_file_is_the_apache_2_0_text_package_xml_declares():
+    root = ET.parse(REPO / "package.xml").getroot()
+    lic = root.find("license")
+    assert lic.text == "Apache-2.0" and lic.get("file") == "LICENSE"
+    text = (REPO / "LICENSE").read_text()
+    # The licence's own landmarks (apache.org/licenses/LICENSE-2.0.txt): title, version,
+    # the nine sections, the end marker, and the appendix with the boilerplate notice.
+    assert "Apache License" in text and "Version 2.0, January 2004" in text
+    sections = re.findall(r"^\s+(\d)\. ([A-Z][A-Za-z ]+)\.", text, flags=re.M)
+    assert [int(n) for n, _ in sections] == list(range(1, 10)), sections
+    assert sections[0][1] == "Definitions" and sections[8][1] == "Accepting Warranty or Additional Liability"
+    assert "END OF TERMS AND CONDITIONS" in text
+    assert 'Licensed under the Apache License, Version 2.0 (the "License");' in text
+    # setup.py's licence metadata agrees
+    assert importlib.metadata.metadata(PACKAGE)["License"] == "Apache-2.0"
+
+
+def test_package_xml_has_website_repository_and_bugtracker_urls():
+    root = ET.parse(REPO / "package.xml").getroot()
+    urls = {u.get("type", "website"): u.text for u in root.findall("url")}
+    assert set(urls) == {"website", "repository", "bugtracker"}
+    for kind, url in urls.items():
+        assert re.match(r"^https?://[^\s/]+\.[^\s/]+(/\S*)?$", url), f"{kind}: {url!r}"
+    # REP 149 order: url after license, before the dependencies
+    tags = [e.tag for e in root]
+    assert tags.index("license") < tags.index("url") < tags.index("exec_depend")
+
+
+def test_changelog_is_ros_style_and_its_newest_release_is_package_xml_version():
+    # The layout catkin_generate_changelog writes and bloom reads: a title block, then one
+    # section per version "X.Y.Z (YYYY-MM-DD)", newest first, optionally a "Forthcoming"
+    # section on top, each heading underlined with '-' of its length.
+    import datetime
+    lines = (REPO / "CHANGELOG.rst").read_text().splitlines()
+    assert lines[1] == f"Changelog for package {PACKAGE}"
+    assert set(lines[0]) == set(lines[2]) == {"^"} and len(lines[0]) == len(lines[1])
+    headings = [(i, lines[i]) for i in range(3, len(lines) - 1)
+                if lines[i + 1] and set(lines[i + 1]) == {"-"}]
+    assert headings, "no version sections"
+    for i, h in headings:
+        assert len(lines[i + 1]) == len(h), f"underline of {h!r} has the wrong length"
+    titles = [h for _, h in headings]
+    if titles[0] == "Forthcoming":
+        titles = titles[1:]
+    releases = []
+    for h in titles:
+        m = re.fullmatch(r"(\d+)\.(\d+)\.(\d+) \((\d{4}-\d{2}-\d{2})\)", h)
+        assert m, f"version heading {h!r} is not 'X.Y.Z (YYYY-MM-DD)'"
+        datetime.date.fromisoformat(m.group(4))
+        releases.append((tuple(map(int, m.groups()[:3])), m.group(4)))
+    assert releases == sorted(releases, reverse=True), "versions must be newest first"
+    version = ET.parse(REPO / "package.xml").getroot().findtext("version")
+    assert ".".join(map(str, releases[0][0])) == version
+    # every section says something
+    starts = [i for i, _ in headings] + [len(lines)]
+    for (i, h), end in zip(headings, starts[1:]):
+        assert any(ln.startswith("* ") for ln in lines[i + 2:end]), f"section {h!r} is empty"
+
+
+def test_optional_extras_are_declared_and_the_default_install_stays_lean(dist):
+    extras = set(dist.metadata.get_all("Provides-Extra") or [])
+    assert {"ros", "test", "bag", "cluster"} <= extras
+    base = [r for r in dist.requires if "extra ==" not in r]
+    names = {re.match(r"[A-Za-z0-9._-]+", r).group(0).lower() for r in base}
+    assert names == {"numpy", "scipy", "pyyaml", "matplotlib", "numba"}
+    bag = [r for r in dist.requires if 'extra == "bag"' in r]
+    cluster = [r for r in dist.requires if 'extra == "cluster"' in r]
+    assert any(r.startswith("rosbags") for r in bag)
+    assert any(r.startswith("distributed") for r in cluster)
