@@ -98,6 +98,7 @@ nodes:
         rate: device
         fields:
           header.stamp: {unit: s, desc: "device clock of the sample"}
+          header.frame_id: {value: reel}
           name: {value: [load]}
           position: {unit: m, desc: "[load displacement] = counts * 5 um, + when the load rises, 0 at trial start; 0 in isometric mode"}
       encoder_counts:
