@@ -40,9 +40,10 @@ import numpy as np
 import yaml
 
 from ..nodes.interfaces import contract, resolve
-from .recording import (COLUMN_UNITS, HIDDEN_KEYS, _check_counts_zeroed,
-                        _check_finite, _check_meta, _check_stim, _column_array, _fsync_dir,
-                        _NAME_RE, FORMAT)
+from .recording import _fsync_dir
+from .recording_schema import (_NAME_RE, COLUMN_UNITS, FORMAT, HIDDEN_KEYS,
+                               _check_counts_zeroed, _check_finite, _check_meta, _check_stim,
+                               _column_array)
 
 __all__ = ["BAG_FORMAT", "BAG_COLUMNS", "write_trial_bag", "read_trial_bag",
            "export_trial_bag", "bag_topics", "stamp0_ns_of_state"]
