@@ -101,10 +101,10 @@ def test_encoder_all_zero_in_isometric_mode():
 
 
 @pytest.mark.parametrize("args, message", [
-    ((0, 0.1), "counts_per_rev must be a positive integer, got 0"),
-    ((2.5, 0.1), "counts_per_rev must be a positive integer, got 2.5"),
-    ((20000, -0.1), "reel_circumference_m must be a finite number > 0 m, got -0.1"),
-    ((20000, float("nan")), "reel_circumference_m must be a finite number > 0 m, got nan"),
+    ((0, 0.1), "counts_per_rev = 0 is out of range; allowed: integer counts_per_rev >= 1"),
+    ((2.5, 0.1), "counts_per_rev = 2.5 is not an integer; allowed: integer counts_per_rev >= 1"),
+    ((20000, -0.1), "reel_circumference_m = -0.1 is out of range; allowed: reel_circumference_m > 0 (m)"),
+    ((20000, float("nan")), "reel_circumference_m = nan is not finite; allowed: reel_circumference_m > 0 (m)"),
 ])
 def test_encoder_rejects_bad_parameters(args, message):
     with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
@@ -227,12 +227,12 @@ def test_gauge_carries_compliance_as_metadata():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(range_N=0.0), "range_N must be a finite number > 0 N, got 0.0"),
-    (dict(resolution_N=-1.0), "resolution_N must be a finite number > 0 N, got -1.0"),
-    (dict(resolution_N=200.0), "resolution_N must be <= range_N (100.0 N), got 200.0"),
-    (dict(noise_sd_N=float("inf")), "noise_sd_N must be a finite number >= 0 N, got inf"),
+    (dict(range_N=0.0), "range_N = 0.0 is out of range; allowed: range_N > 0 (N)"),
+    (dict(resolution_N=-1.0), "resolution_N = -1.0 is out of range; allowed: 0 < resolution_N <= range_N = 100 (N)"),
+    (dict(resolution_N=200.0), "resolution_N = 200.0 is out of range; allowed: 0 < resolution_N <= range_N = 100 (N)"),
+    (dict(noise_sd_N=float("inf")), "noise_sd_N = inf is not finite; allowed: noise_sd_N >= 0 (N)"),
     (dict(compliance_m_per_N=-1e-6),
-     "compliance_m_per_N must be a finite number >= 0 m/N, got -1e-06"),
+     "compliance_m_per_N = -1e-06 is out of range; allowed: compliance_m_per_N >= 0 (m/N)"),
 ])
 def test_gauge_rejects_bad_parameters(kwargs, message):
     with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):

@@ -69,15 +69,18 @@ def test_trial_plan_stim_level_error_names_stim_level():
         TrialPlan(0.0, 1.0, None, 1.2, stim_level=1.5)
 
 
-@pytest.mark.parametrize("kwargs,name", [
-    (dict(stim_on_s=-0.1), "stim_on_s"), (dict(stim_duration_s=float("nan")), "stim_duration_s"),
-    (dict(duration_s=0.0), "duration_s"), (dict(duration_s=float("inf")), "duration_s"),
-    (dict(release_s=1.2), "release_s"), (dict(release_s=-0.5), "release_s"), (dict(stim_on_s=True), "stim_on_s"),
+@pytest.mark.parametrize("kwargs,name,problem", [
+    (dict(stim_on_s=-0.1), "stim_on_s", "is out of range"),
+    (dict(stim_duration_s=float("nan")), "stim_duration_s", "is not finite"),
+    (dict(duration_s=0.0), "duration_s", "is out of range"),
+    (dict(duration_s=float("inf")), "duration_s", "is not finite"),
+    (dict(release_s=1.2), "release_s", "is out of range"), (dict(release_s=-0.5), "release_s", "is out of range"),
+    (dict(stim_on_s=True), "stim_on_s", "is not a number"),
 ])
-def test_trial_plan_rejects_bad_times(kwargs, name):
+def test_trial_plan_rejects_bad_times(kwargs, name, problem):
     base = dict(stim_on_s=0.0, stim_duration_s=1.0, release_s=None, duration_s=1.2)
     base.update(kwargs)
-    with pytest.raises(ValueError, match=rf"^{name} = .* is out of range; allowed: .*{name}.*\(s\)"):
+    with pytest.raises(ValueError, match=rf"^{name} = .* {problem}; allowed: .*{name}.*\(s\)$"):
         TrialPlan(**base)
 
 
@@ -86,7 +89,8 @@ def test_trial_plan_rejects_bad_times(kwargs, name):
 @pytest.mark.parametrize("load", [0.0, -0.1, float("nan"), float("inf"), 1e3])
 @pytest.mark.parametrize("mode", [Mode.CONCENTRIC, Mode.QUICK_RELEASE])
 def test_bad_load_rejected(cfg, mode, load):
-    want = f"load_kg = {load!r} is out of range; allowed: 0 < load_kg <= 100 (kg)"
+    problem = "is out of range" if abs(load) < float("inf") else "is not finite"
+    want = f"load_kg = {load!r} {problem}; allowed: 0 < load_kg <= 100 (kg)"
     with pytest.raises(ValueError) as e:
         Rig(cfg, mode, load_kg=load)
     assert str(e.value) == want
@@ -111,8 +115,10 @@ def test_isometric_mode_ignores_load(cfg):
 def test_length_outside_model_range_rejected(cfg, mode, length):
     with pytest.raises(ValueError) as e:
         Rig(cfg, mode, load_kg=0.1, length_m=length)
-    assert str(e.value).startswith(f"length_m = {length!r} is out of the model's range; "
-                                   "allowed: 0.051 <= length_m <= 0.0735 (m)")
+    problem = ("is not a number" if isinstance(length, str) else
+               "is not finite" if length != length else "is out of range")
+    assert str(e.value) == (f"length_m = {length!r} {problem}; allowed: 0.051 <= length_m <= 0.0735 (m) "
+                            "(the model's range: l_SEE,0 + 0.4..1.9 l_CE,opt)")
 
 
 def test_every_protocol_length_is_in_range(cfg):
@@ -136,7 +142,7 @@ def test_unknown_variant_and_mode_rejected(cfg):
 
 def test_bad_tolerance_and_extensions_rejected(cfg):
     for rtol in (0.0, 1e-13, 0.1, float("nan")):
-        with pytest.raises(ValueError, match=r"^rtol = .* is out of range; allowed: 1e-12 <= rtol <= 1e-2$"):
+        with pytest.raises(ValueError, match=r"^rtol = .* is (out of range|not finite); allowed: 1e-12 <= rtol <= 0\.01$"):
             Rig(cfg, Mode.ISOMETRIC, rtol=rtol)
     with pytest.raises(ValueError, match=r"^extensions\.coulomb_friction_N = -1\.0 is out of range; allowed: 0 <="):
         Extensions(coulomb_friction_N=-1.0)
@@ -221,8 +227,7 @@ def test_wrong_format(tmp_path, table2_text):
     p, msg = _load_error(tmp_path, table2_text.replace("hill_activation: paper", "hill_activation: hill"))
     assert msg == f"{p}: muscle.hill_activation = 'hill' is unknown; allowed: paper, van_soest_bobbert"
     p, msg = _load_error(tmp_path, table2_text.replace("loads_kg: [0.1,", "loads_kg: [-0.1,"))
-    assert msg.startswith(f"{p}: protocol.loads_kg = [-0.1, 0.2") and msg.endswith(
-        "allowed: non-empty list of positive numbers")
+    assert msg == f"{p}: protocol.loads_kg[0] = -0.1 is out of range; allowed: loads_kg[0] > 0 (kg)"
     missing = str(tmp_path / "nowhere.yaml")
     with pytest.raises(ConfigError) as e:
         load_config(missing)

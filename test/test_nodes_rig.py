@@ -326,7 +326,7 @@ def test_parameter_rejection_keeps_the_old_value(ros):
     # the model's own range of MTC lengths (core: l_SEE0 + 0.4 .. 1.9 l_CE,opt)
     res = _set(rig, length_m=0.09)
     assert not res.successful
-    assert res.reason.startswith("length_m refused: length_m = 0.09 is out of the model's range")
+    assert res.reason.startswith("length_m refused: length_m = 0.09 is out of range; allowed: 0.051 <= length_m <= 0.0735 (m)")
     assert rig.get_parameter("length_m").value == 0.0
     # several at once: all or none
     res = _set(rig, load_kg=0.5, variant="nope")

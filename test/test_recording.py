@@ -342,15 +342,16 @@ def test_writer_rejects_bad_columns_with_exact_messages(tmp_path):
 
 
 @pytest.mark.parametrize("change, message", [
-    (dict(mode="eccentric"), "trial 't': key 'mode' has unknown value 'eccentric' "
-                             "(allowed: isometric, concentric, quick_release)"),
-    (dict(load_kg=-0.1), "trial 't': key 'load_kg' must be a number > 0, got -0.1"),
+    (dict(mode="eccentric"), "trial 't': mode = 'eccentric' is unknown; "
+                             "allowed: isometric, concentric, quick_release"),
+    (dict(load_kg=-0.1), "trial 't': load_kg = -0.1 is out of range; allowed: load_kg > 0 (kg)"),
     (dict(release_time_s=1.0),
      "trial 't': key 'release_time_s' must be null in concentric mode, got 1.0"),
     (dict(encoder={"reel_circumference_m": 0.1}),
      "trial 't': missing required key 'encoder.counts_per_rev'"),
     (dict(encoder={"counts_per_rev": 2e4, "reel_circumference_m": 0.1}),
-     "trial 't': key 'encoder.counts_per_rev' must be an integer > 0, got 20000.0"),
+     "trial 't': encoder.counts_per_rev = 20000.0 is not an integer; "
+     "allowed: integer counts_per_rev >= 1"),
     (dict(sample_rate_hz=float("nan")), "trial 't': key 'sample_rate_hz' must be finite, "
                                         "got nan"),
     (dict(format="hill-rig-trial/0"),
@@ -368,7 +369,7 @@ def test_isometric_needs_null_load_and_quick_release_a_release_time(tmp_path):
     assert _err(tmp_path, _columns("isometric"), _meta("isometric", load_kg=0.1)) == \
         "trial 't': key 'load_kg' must be null in isometric mode, got 0.1"
     assert _err(tmp_path, _columns(), _meta("quick_release", release_time_s=None)) == \
-        "trial 't': key 'release_time_s' must be a number >= 0, got None"
+        "trial 't': release_time_s = None is not a number; allowed: release_time_s >= 0 (s)"
     meta = _meta("isometric")
     del meta["mtc_length_m"]
     assert _err(tmp_path, _columns("isometric"), meta) == \
@@ -422,8 +423,8 @@ def test_reader_rejects_non_monotonic_time_naming_file_and_column(tmp_path):
 
 
 @pytest.mark.parametrize("change, message", [
-    (dict(mode="isokinetic"), "key 'mode' has unknown value 'isokinetic' "
-                              "(allowed: isometric, concentric, quick_release)"),
+    (dict(mode="isokinetic"), "mode = 'isokinetic' is unknown; "
+                              "allowed: isometric, concentric, quick_release"),
     (dict(force_transducer={"range_N": 100.0, "resolution_N": 0.003, "noise_sd_N": 0.01}),
      "missing required key 'force_transducer.compliance_m_per_N'"),
 ])

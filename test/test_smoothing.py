@@ -224,7 +224,7 @@ def test_force_and_position_helpers():
     assert np.allclose(force_from_motion(2.0, np.array([0.0, -9.81])), [19.62, 0.0])
     with pytest.raises(ValueError, match="counts must be integers"):
         counts_to_position(np.array([1.5]))
-    with pytest.raises(ValueError, match="mass_kg must be a finite number > 0 kg, got 0"):
+    with pytest.raises(ValueError, match=r"^mass_kg = 0 is out of range; allowed: mass_kg > 0 \(kg\)$"):
         force_from_motion(0, 1.0)
 
 
@@ -246,14 +246,14 @@ def test_bad_records_are_value_errors(t, x, message):
 
 
 @pytest.mark.parametrize("kwargs,message", [
-    ({"method": "spline"}, r"method must be one of adaptive, gcv, ubre, discrepancy, fixed, got 'spline'"),
-    ({"noise_sd_m": -1e-6}, r"noise_sd_m must be a finite number > 0 m, got -1e-06"),
-    ({"penalty_order": 7}, r"penalty_order must be one of 2, 3, 4, 5, got 7"),
-    ({"onset_s": 0.5}, r"onset_s must lie within the record \[0.0, 0.099\] s, got 0.5"),
+    ({"method": "spline"}, r"method = 'spline' is unknown; allowed: adaptive, gcv, ubre, discrepancy, fixed"),
+    ({"noise_sd_m": -1e-6}, r"noise_sd_m = -1e-06 is out of range; allowed: noise_sd_m > 0 \(m\)"),
+    ({"penalty_order": 7}, r"penalty_order = 7 is unknown; allowed: 2, 3, 4, 5"),
+    ({"onset_s": 0.5}, r"onset_s = 0.5 is out of range; allowed: 0 <= onset_s <= 0.099 \(s\) \(within the record\)"),
     ({"onset_s": 0.05}, r"onset_s = 0.05 s is after the load moved \(sample 30"),
-    ({"method": "fixed", "cutoff_hz": 600.0}, r"cutoff_hz must be below the Nyquist frequency 500 Hz"),
-    ({"start": "moving"}, r"start must be one of auto, rest, free, got 'moving'"),
-    ({"onset_kind": "drop"}, r"onset_kind must be one of auto, lift_off, release, got 'drop'"),
+    ({"method": "fixed", "cutoff_hz": 600.0}, r"cutoff_hz = 600.0 is out of range; allowed: 10 <= cutoff_hz < Nyquist frequency = 500 \(Hz\)"),
+    ({"start": "moving"}, r"start = 'moving' is unknown; allowed: auto, rest, free"),
+    ({"onset_kind": "drop"}, r"onset_kind = 'drop' is unknown; allowed: auto, lift_off, release"),
 ])
 def test_bad_options_are_value_errors(kwargs, message):
     t = np.arange(100) * DT
@@ -263,7 +263,7 @@ def test_bad_options_are_value_errors(kwargs, message):
 
 
 def test_online_bad_input():
-    with pytest.raises(ValueError, match="sample_rate_hz must be a finite number > 0 Hz"):
+    with pytest.raises(ValueError, match=r"^sample_rate_hz = 0.0 is out of range; allowed: sample_rate_hz > 0 \(Hz\)$"):
         OnlineSmoother(sample_rate_hz=0.0)
     est = OnlineSmoother()
     with pytest.raises(ValueError, match="position_m must be finite, got nan"):

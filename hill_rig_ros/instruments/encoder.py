@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from ..checks import check_number
+
 __all__ = ["Encoder", "MODES", "normalise_mode", "has_reel"]
 
 #: Recording modes (string values of hill_rig_ros.model.Mode).
@@ -57,28 +59,6 @@ def has_reel(mode: Any) -> bool:
     return normalise_mode(mode) != "isometric"
 
 
-def _positive_integer(name: str, value: Any) -> int:
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    try:
-        as_float = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive integer, got {value!r}") from None
-    if not math.isfinite(as_float) or as_float <= 0 or not as_float.is_integer():
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(as_float)
-
-
-def _positive_finite(name: str, value: Any, unit: str) -> float:
-    try:
-        as_float = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number > 0 {unit}, got {value!r}") from None
-    if not math.isfinite(as_float) or as_float <= 0:
-        raise ValueError(f"{name} must be a finite number > 0 {unit}, got {value!r}")
-    return as_float
-
-
 class Encoder:
     """Incremental encoder on a reel: load height (m) <-> integer counts.
 
@@ -96,9 +76,11 @@ class Encoder:
     __slots__ = ("counts_per_rev", "reel_circumference_m", "resolution_m")
 
     def __init__(self, counts_per_rev: int = 20000, reel_circumference_m: float = 0.1):
-        self.counts_per_rev = _positive_integer("counts_per_rev", counts_per_rev)
-        self.reel_circumference_m = _positive_finite(
-            "reel_circumference_m", reel_circumference_m, "m")
+        if isinstance(counts_per_rev, float) and counts_per_rev.is_integer():
+            counts_per_rev = int(counts_per_rev)  # a whole number read as float (e.g. from YAML)
+        self.counts_per_rev = check_number("counts_per_rev", counts_per_rev, integer=True, lo=1)
+        self.reel_circumference_m = check_number("reel_circumference_m", reel_circumference_m,
+                                                 unit="m", lo=0.0, lo_open=True)
         #: Length of wire per count, m (5e-6 m for 20000 counts on a 0.1 m reel).
         self.resolution_m = self.reel_circumference_m / self.counts_per_rev
 
@@ -138,14 +120,13 @@ class Encoder:
     def position_m(self, counts):
         """Load displacement (m, + up) that ``counts`` stand for: counts * resolution_m.
 
-        Scalar in -> float; array in -> float64 array.
+        Integer scalar in -> float; integer array in -> float64 array.
         """
-        if np.ndim(counts) == 0:
-            return int(counts) * self.resolution_m
         c = np.asarray(counts)
         if not np.issubdtype(c.dtype, np.integer):
             raise ValueError(f"counts must be integers, got dtype {c.dtype}")
-        return c.astype(np.float64) * self.resolution_m
+        pos = c.astype(np.float64) * self.resolution_m
+        return float(pos) if pos.ndim == 0 else pos
 
     def __repr__(self) -> str:
         return (f"Encoder(counts_per_rev={self.counts_per_rev}, "

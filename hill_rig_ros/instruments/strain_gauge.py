@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from ..checks import check_number
+
 __all__ = ["StrainGauge", "DEFAULT_RANGE_N", "DEFAULT_RESOLUTION_N", "DEFAULT_NOISE_SD_N",
            "DEFAULT_COMPLIANCE_M_PER_N"]
 
@@ -47,17 +49,6 @@ DEFAULT_NOISE_SD_N = 0.01
 DEFAULT_COMPLIANCE_M_PER_N = 0.5e-6
 
 _INF = math.inf
-
-
-def _finite(name: str, value: Any, unit: str, *, positive: bool) -> float:
-    bound = "> 0" if positive else ">= 0"
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number {bound} {unit}, got {value!r}") from None
-    if not math.isfinite(v) or (v <= 0 if positive else v < 0):
-        raise ValueError(f"{name} must be a finite number {bound} {unit}, got {value!r}")
-    return v
 
 
 def code_max_for(range_N: float, resolution_N: float) -> int:
@@ -94,17 +85,13 @@ class StrainGauge:
                  noise_sd_N: float = DEFAULT_NOISE_SD_N, rng: Any = None, *,
                  compliance_m_per_N: float = DEFAULT_COMPLIANCE_M_PER_N,
                  block_size: int = 4096):
-        self.range_N = _finite("range_N", range_N, "N", positive=True)
-        self.resolution_N = _finite("resolution_N", resolution_N, "N", positive=True)
-        if self.resolution_N > self.range_N:
-            raise ValueError(f"resolution_N must be <= range_N ({self.range_N!r} N), "
-                             f"got {resolution_N!r}")
-        self.noise_sd_N = _finite("noise_sd_N", noise_sd_N, "N", positive=False)
-        self.compliance_m_per_N = _finite("compliance_m_per_N", compliance_m_per_N, "m/N",
-                                          positive=False)
-        if isinstance(block_size, bool) or not isinstance(block_size, int) or block_size < 1:
-            raise ValueError(f"block_size must be an integer >= 1, got {block_size!r}")
-        self.block_size = block_size
+        self.range_N = check_number("range_N", range_N, unit="N", lo=0.0, lo_open=True)
+        self.resolution_N = check_number("resolution_N", resolution_N, unit="N", lo=0.0, lo_open=True,
+                                         hi=self.range_N, hi_name="range_N")
+        self.noise_sd_N = check_number("noise_sd_N", noise_sd_N, unit="N", lo=0.0)
+        self.compliance_m_per_N = check_number("compliance_m_per_N", compliance_m_per_N, unit="m/N",
+                                               lo=0.0)
+        self.block_size = check_number("block_size", block_size, integer=True, lo=1)
         #: Largest |raw code|; codes lie in [-code_max, +code_max].
         self.code_max = code_max_for(self.range_N, self.resolution_N)
         self._rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)

@@ -16,6 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..checks import check_choice, check_number
 from ..instruments.encoder import MODES
 
 #: Value of the JSON "format" key this module writes and reads.
@@ -90,10 +91,6 @@ def _plain(value: Any, where: str, key: str) -> Any:
     raise ValueError(f"{where}: key {key!r} has a value that JSON cannot hold: {value!r}")
 
 
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
 def _get(meta: Mapping, key: str, where: str) -> Any:
     node: Any = meta
     for part in key.split("."):
@@ -103,30 +100,9 @@ def _get(meta: Mapping, key: str, where: str) -> Any:
     return node
 
 
-def _number(meta: Mapping, key: str, where: str, *, low: float | None = None,
-            low_open: bool = False, high: float | None = None,
-            nullable: bool = False) -> float | None:
-    v = _get(meta, key, where)
-    if v is None and nullable:
-        return None
-    if low is None:
-        allowed = "a number"
-    elif low_open:
-        allowed = f"a number > {low:g}"
-    else:
-        allowed = f"a number >= {low:g}"
-    if high is not None:
-        allowed += f" and <= {high:g}"
-    if nullable:
-        allowed += " or null"
-    bad = not _is_number(v) or not math.isfinite(v)
-    if not bad and low is not None:
-        bad = v <= low if low_open else v < low
-    if not bad and high is not None:
-        bad = v > high
-    if bad:
-        raise ValueError(f"{where}: key {key!r} must be {allowed}, got {v!r}")
-    return float(v)
+def _number(meta: Mapping, key: str, where: str, *, unit: str = "1", **bounds: Any) -> Any:
+    """The value at dotted ``key``, checked by ``check_number`` (lo, hi, integer, ...)."""
+    return check_number(key, _get(meta, key, where), unit=unit, where=where, **bounds)
 
 
 def _check_meta(meta: Mapping, where: str) -> dict:
@@ -137,47 +113,37 @@ def _check_meta(meta: Mapping, where: str) -> dict:
     fmt = _get(m, "format", where)
     if fmt != FORMAT:
         raise ValueError(f"{where}: unsupported format {fmt!r} (this reader reads {FORMAT!r})")
-    mode = _get(m, "mode", where)
-    if mode not in MODES:
-        raise ValueError(f"{where}: key 'mode' has unknown value {mode!r} "
-                         f"(allowed: {', '.join(MODES)})")
+    mode = check_choice("mode", _get(m, "mode", where), MODES, where=where)
     if mode == "isometric":
         if _get(m, "load_kg", where) is not None:
             raise ValueError(f"{where}: key 'load_kg' must be null in isometric mode, "
                              f"got {m['load_kg']!r}")
     else:
-        _number(m, "load_kg", where, low=0.0, low_open=True)
-    _number(m, "mtc_length_m", where, low=0.0, low_open=True)
+        _number(m, "load_kg", where, unit="kg", lo=0.0, lo_open=True)
+    _number(m, "mtc_length_m", where, unit="m", lo=0.0, lo_open=True)
     if mode == "quick_release":
-        _number(m, "release_time_s", where, low=0.0)
+        _number(m, "release_time_s", where, unit="s", lo=0.0)
     elif _get(m, "release_time_s", where) is not None:
         raise ValueError(f"{where}: key 'release_time_s' must be null in {mode} mode, "
                          f"got {m['release_time_s']!r}")
-    _number(m, "sample_rate_hz", where, low=0.0, low_open=True)
-    cpr = _get(m, "encoder.counts_per_rev", where)
-    if not (isinstance(cpr, int) and not isinstance(cpr, bool) and cpr > 0):
-        raise ValueError(f"{where}: key 'encoder.counts_per_rev' must be an integer > 0, "
-                         f"got {cpr!r}")
-    _number(m, "encoder.reel_circumference_m", where, low=0.0, low_open=True)
-    _number(m, "force_transducer.range_N", where, low=0.0, low_open=True)
-    _number(m, "force_transducer.resolution_N", where, low=0.0, low_open=True)
-    _number(m, "force_transducer.noise_sd_N", where, low=0.0)
-    _number(m, "force_transducer.compliance_m_per_N", where, low=0.0)
-    for key in ("raw_code_min", "raw_code_max"):
-        v = m["force_transducer"].get(key)
-        if v is not None and not (isinstance(v, int) and not isinstance(v, bool)):
-            raise ValueError(f"{where}: key 'force_transducer.{key}' must be an integer, "
-                             f"got {v!r}")
+    _number(m, "sample_rate_hz", where, unit="Hz", lo=0.0, lo_open=True)
+    _number(m, "encoder.counts_per_rev", where, integer=True, lo=1)
+    _number(m, "encoder.reel_circumference_m", where, unit="m", lo=0.0, lo_open=True)
+    _number(m, "force_transducer.range_N", where, unit="N", lo=0.0, lo_open=True)
+    _number(m, "force_transducer.resolution_N", where, unit="N", lo=0.0, lo_open=True)
+    _number(m, "force_transducer.noise_sd_N", where, unit="N", lo=0.0)
+    _number(m, "force_transducer.compliance_m_per_N", where, unit="m/N", lo=0.0)
     # optional keys: checked when present
-    for key, low, high in (("duration_s", 0.0, None), ("stim_on_s", 0.0, None),
-                           ("stim_duration_s", 0.0, None), ("stim_level", 0.0, 1.0)):
+    for key in ("force_transducer.raw_code_min", "force_transducer.raw_code_max"):
+        if m["force_transducer"].get(key.split(".")[1]) is not None:
+            _number(m, key, where, integer=True)
+    for key, unit, bounds in (("duration_s", "s", dict(lo=0.0, lo_open=True)), ("stim_on_s", "s", dict(lo=0.0)),
+                              ("stim_duration_s", "s", dict(lo=0.0)), ("stim_level", "1", dict(lo=0.0, hi=1.0))):
         if m.get(key) is not None:
-            _number(m, key, where, low=low, high=high, low_open=key == "duration_s")
+            _number(m, key, where, unit=unit, **bounds)
     for key in ("n_samples", "trial_index"):
         if key in m:
-            v = m[key]
-            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
-                raise ValueError(f"{where}: key {key!r} must be an integer >= 0, got {v!r}")
+            _number(m, key, where, integer=True, lo=0)
     for key in ("condition", "created_utc", "csv_sha256"):
         if key in m and not isinstance(m[key], str):
             raise ValueError(f"{where}: key {key!r} must be a string, got {m[key]!r}")

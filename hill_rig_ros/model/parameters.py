@@ -10,18 +10,19 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
 
+from ..checks import check_choice, check_number, range_text
+
 __all__ = [
     "Mode", "Variant", "Activation", "HillActivation", "Phase",
     "MuscleParameters", "HatzeParameters", "RigParameters", "InstrumentParameters",
     "ProtocolDefaults", "ModePlanDefaults", "Extensions", "Config",
-    "load_config", "default_config_path", "ConfigError",
+    "load_config", "default_config_path", "ConfigError", "check_timing",
 ]
 
 
@@ -72,39 +73,28 @@ def _p(unit: str, lo: float | None, hi: float | None, doc: str, *, lo_open: bool
     return field(default=default, metadata=meta)
 
 
-def _range_text(f: dataclasses.Field) -> str:
+def _bounds(f: dataclasses.Field) -> dict[str, Any]:
     m = f.metadata
-    lo, hi = m["lo"], m["hi"]
-    parts = []
-    if lo is not None:
-        parts.append(f"{lo:g} {'<' if m['lo_open'] else '<='} ")
-    parts.append(f.name)
-    if hi is not None:
-        parts.append(f" {'<' if m['hi_open'] else '<='} {hi:g}")
-    unit = m["unit"]
-    return "".join(parts) + (f" ({unit})" if unit and unit != "1" else "")
+    return {"unit": m["unit"], "lo": m["lo"], "hi": m["hi"], "lo_open": m["lo_open"], "hi_open": m["hi_open"]}
+
+
+def _range_text(f: dataclasses.Field) -> str:
+    return range_text(f.name, **_bounds(f))
+
+
+def _yaml_number(value: Any) -> Any:
+    """PyYAML reads 1e3 (no sign, no dot) as a string: such a string as a float."""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    return value
 
 
 def check_value(owner: str, f: dataclasses.Field, value: Any) -> float:
     """Validate one numeric value against its field's range; return it as float."""
-    m = f.metadata
-    name = f"{owner}.{f.name}"
-    if isinstance(value, str):  # PyYAML reads 1e3 (no sign, no dot) as a string
-        try:
-            value = float(value)
-        except ValueError:
-            pass
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{name} = {value!r} is not a number; allowed: {_range_text(f)}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ConfigError(f"{name} = {value!r} is not finite; allowed: {_range_text(f)}")
-    lo, hi = m["lo"], m["hi"]
-    bad_lo = lo is not None and (v <= lo if m["lo_open"] else v < lo)
-    bad_hi = hi is not None and (v >= hi if m["hi_open"] else v > hi)
-    if bad_lo or bad_hi:
-        raise ConfigError(f"{name} = {value!r} is out of range; allowed: {_range_text(f)}")
-    return v
+    return check_number(f"{owner}.{f.name}", _yaml_number(value), **_bounds(f), error=ConfigError)
 
 
 class _Validated:
@@ -162,14 +152,11 @@ class MuscleParameters(_Validated):
     hill_activation: HillActivation = HillActivation.PAPER
 
     def _check_relations(self) -> None:
-        try:
-            object.__setattr__(self, "hill_activation", HillActivation(self.hill_activation))
-        except ValueError:
-            raise ConfigError(f"muscle.hill_activation = {self.hill_activation!r} is unknown; allowed: "
-                              + ", ".join(h.value for h in HillActivation)) from None
-        if self.L_PEE0 >= 1.0 + self.dW_des:
-            raise ConfigError(f"muscle.L_PEE0 = {self.L_PEE0!r} is out of range; allowed: L_PEE0 < 1 + dW_des "
-                              f"= {1.0 + self.dW_des:g} (Eq. 14: K_PEE needs a positive reference stretch)")
+        object.__setattr__(self, "hill_activation", check_choice(
+            "muscle.hill_activation", self.hill_activation, HillActivation, error=ConfigError))
+        check_number("muscle.L_PEE0", self.L_PEE0, hi=1.0 + self.dW_des, hi_open=True,
+                     hi_name="1 + dW_des", note="(Eq. 14: K_PEE needs a positive reference stretch)",
+                     error=ConfigError)
         if self.nu_SEE < 1.0:
             raise ConfigError(f"muscle.dU_SEE_nll / muscle.dU_SEE_l = {self.nu_SEE:g} (nu_SEE) is out of "
                               "range; allowed: nu_SEE >= 1 (Eq. 4 must be convex)")
@@ -273,6 +260,22 @@ class InstrumentParameters(_Validated):
         return self.reel_circumference_m / self.encoder_counts_per_rev
 
 
+def check_timing(stim_on_s: Any, stim_duration_s: Any, duration_s: Any, release_s: Any, *,
+                 prefix: str = "", where: str | None = None,
+                 error: type[Exception] = ValueError) -> tuple[float, float, float, float | None]:
+    """Times of a trial plan (s from the trial start): stim_on_s, stim_duration_s >= 0,
+    1 ms <= duration_s <= 600 s, 0 <= release_s < duration_s or None. Returns them as
+    floats; ``prefix`` goes before each field name ('protocol.isometric.')."""
+    def num(name: str, v: Any, **bounds: Any) -> float:
+        return check_number(prefix + name, v, unit="s", where=where, error=error, **bounds)
+    on = num("stim_on_s", stim_on_s, lo=0.0)
+    stim = num("stim_duration_s", stim_duration_s, lo=0.0)
+    dur = num("duration_s", duration_s, lo=0.001, hi=600.0)
+    rel = None if release_s is None else num("release_s", release_s, lo=0.0, hi=dur, hi_open=True,
+                                             hi_name="duration_s")
+    return on, stim, dur, rel
+
+
 @dataclass(frozen=True)
 class ModePlanDefaults:
     """Default timing of one mode's trials (s, from the trial start)."""
@@ -310,16 +313,10 @@ class Extensions:
     activation: Activation = Activation.ZAJAC
 
     def __post_init__(self) -> None:
-        for name, hi in (("coulomb_friction_N", 100.0), ("series_compliance_m_per_N", 1e-2)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0.0 <= v <= hi:
-                raise ValueError(f"extensions.{name} = {v!r} is out of range; allowed: 0 <= {name} <= {hi:g}")
-            object.__setattr__(self, name, float(v))
-        try:
-            object.__setattr__(self, "activation", Activation(self.activation))
-        except ValueError:
-            raise ValueError(f"extensions.activation = {self.activation!r} is unknown; allowed: "
-                             + ", ".join(a.value for a in Activation)) from None
+        for name, unit, hi in (("coulomb_friction_N", "N", 100.0), ("series_compliance_m_per_N", "m/N", 1e-2)):
+            object.__setattr__(self, name, check_number(f"extensions.{name}", getattr(self, name),
+                                                        unit=unit, lo=0.0, hi=hi))
+        object.__setattr__(self, "activation", check_choice("extensions.activation", self.activation, Activation))
 
 
 @dataclass(frozen=True)
@@ -387,46 +384,31 @@ def _protocol(raw: Any, src: str) -> ProtocolDefaults:
         raise ConfigError(f"{src}: section 'protocol' must be a mapping, got {type(raw).__name__}")
     base = ProtocolDefaults()
     kw: dict[str, Any] = {}
-    for key in ("isometric_lengths_rel", "loads_kg"):
+    for key, unit in (("isometric_lengths_rel", "1"), ("loads_kg", "kg")):
         if key in raw:
             vals = raw[key]
-            if not isinstance(vals, (list, tuple)) or not vals or not all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
-                    for v in vals):
+            if not isinstance(vals, (list, tuple)) or not vals:
                 raise ConfigError(f"{src}: protocol.{key} = {vals!r}; allowed: non-empty list of positive numbers")
-            kw[key] = tuple(float(v) for v in vals)
+            kw[key] = tuple(check_number(f"protocol.{key}[{i}]", _yaml_number(v), unit=unit, lo=0.0, lo_open=True,
+                                         where=src, error=ConfigError) for i, v in enumerate(vals))
     for key in ("concentric_start_rel", "quick_release_start_rel"):
         if key in raw:
-            v = raw[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.5 <= v <= 1.5):
-                raise ConfigError(f"{src}: protocol.{key} = {v!r} is out of range; allowed: 0.5 <= {key} <= 1.5")
-            kw[key] = float(v)
+            kw[key] = check_number(f"protocol.{key}", _yaml_number(raw[key]), lo=0.5, hi=1.5, where=src,
+                                   error=ConfigError)
+    keys = ("stim_on_s", "stim_duration_s", "duration_s", "release_s")
     for mode in Mode:
         if mode.value in raw:
             d = raw[mode.value]
-            old = base.plan_defaults(mode)
-            try:
-                vals = {k: (None if d.get(k, getattr(old, k)) is None else float(d.get(k, getattr(old, k))))
-                        for k in ("stim_on_s", "stim_duration_s", "duration_s", "release_s")}
-            except (TypeError, ValueError, AttributeError):
+            if not isinstance(d, Mapping):
                 raise ConfigError(f"{src}: protocol.{mode.value} = {d!r}; allowed: mapping of "
-                                  "stim_on_s, stim_duration_s, duration_s, release_s (s)") from None
-            unknown = sorted(set(d) - {"stim_on_s", "stim_duration_s", "duration_s", "release_s"})
+                                  "stim_on_s, stim_duration_s, duration_s, release_s (s)")
+            unknown = sorted(set(d) - set(keys))
             if unknown:
                 raise ConfigError(f"{src}: unknown key(s) protocol.{mode.value}.{', '.join(unknown)}")
-            for key, v in vals.items():
-                if v is None and key != "release_s":
-                    raise ConfigError(f"{src}: protocol.{mode.value}.{key} is missing; allowed: finite {key} >= 0 (s)")
-                if v is not None and (not math.isfinite(v) or v < 0.0):
-                    raise ConfigError(f"{src}: protocol.{mode.value}.{key} = {d.get(key)!r} is out of range; "
-                                      f"allowed: finite {key} >= 0 (s)")
-            if vals["duration_s"] < 0.001:
-                raise ConfigError(f"{src}: protocol.{mode.value}.duration_s = {d.get('duration_s')!r} is out of "
-                                  "range; allowed: duration_s >= 0.001 (s)")
-            if vals["release_s"] is not None and not vals["release_s"] < vals["duration_s"]:
-                raise ConfigError(f"{src}: protocol.{mode.value}.release_s = {d.get('release_s')!r} is out of "
-                                  f"range; allowed: 0 <= release_s < duration_s = {vals['duration_s']:g} (s)")
-            kw[mode.value] = ModePlanDefaults(**vals)
+            old = base.plan_defaults(mode)
+            vals = [_yaml_number(d.get(k, getattr(old, k))) for k in keys]
+            kw[mode.value] = ModePlanDefaults(*check_timing(
+                *vals, prefix=f"protocol.{mode.value}.", where=src, error=ConfigError))
     unknown = sorted(set(raw) - {f.name for f in dataclasses.fields(ProtocolDefaults)})
     if unknown:
         raise ConfigError(f"{src}: unknown key(s) in protocol: {', '.join(unknown)}")

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
+from ..checks import check_choice, check_number, range_text
 from . import elements as el
 from .integrate import STIM_STEP_H, advance
 from .mechanics import (
@@ -26,18 +27,11 @@ DEFAULT_RTOL = 1e-7   # relative tolerance of the adaptive integrator
 
 
 def parse_mode(mode) -> Mode:
-    try:
-        return Mode(mode)
-    except ValueError:
-        raise ValueError(f"mode = {mode!r} is unknown; allowed: {', '.join(m.value for m in Mode)}") from None
+    return check_choice("mode", mode, Mode)
 
 
 def parse_variant(variant) -> Variant:
-    try:
-        return Variant(variant)
-    except ValueError:
-        raise ValueError(f"variant = {variant!r} is unknown; allowed: "
-                         f"{', '.join(v.value for v in Variant)}") from None
+    return check_choice("variant", variant, Variant)
 
 
 def length_range_m(config: Config) -> tuple[float, float]:
@@ -50,45 +44,29 @@ def length_range_m(config: Config) -> tuple[float, float]:
     return m.l_SEE0_m + 0.4 * m.l_CE_opt_m, m.l_SEE0_m + 1.9 * m.l_CE_opt_m
 
 
-def _is_real(x) -> bool:
-    """A real number (int, float, numpy scalar), not a bool or a string."""
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
-
-
 def check_stim(stim) -> float:
     """STIM must be a finite number in [0, 1] (Eq. 1)."""
-    if not _is_real(stim):
-        raise ValueError(f"stim = {stim!r} is not a number; allowed: 0 <= stim <= 1")
-    s = float(stim)
-    if not math.isfinite(s) or s < 0.0 or s > 1.0:
-        raise ValueError(f"stim = {stim!r} is out of range; allowed: 0 <= stim <= 1")
-    return s
+    return check_number("stim", stim, lo=0.0, hi=1.0)
 
 
 def check_setup(config: Config, mode, load_kg, length_m, variant) -> tuple[Mode, float | None, float, Variant]:
     """Validate a rig set-up; returns (mode, load_kg or None for isometric, length_m, variant)."""
     mode = parse_mode(mode)
     variant = parse_variant(variant)
+    load_range = dict(unit="kg", lo=0.0, lo_open=True, hi=100.0)
     if mode is Mode.ISOMETRIC:
         load = None
+    elif load_kg is None:
+        raise ValueError(f"load_kg is required in {mode.value} mode; allowed: {range_text('load_kg', **load_range)}")
     else:
-        if load_kg is None:
-            raise ValueError(f"load_kg is required in {mode.value} mode; allowed: 0 < load_kg <= 100 (kg)")
-        if not _is_real(load_kg):
-            raise ValueError(f"load_kg = {load_kg!r} is not a number; allowed: 0 < load_kg <= 100 (kg)")
-        load = float(load_kg)
-        if not math.isfinite(load) or load <= 0.0 or load > 100.0:
-            raise ValueError(f"load_kg = {load_kg!r} is out of range; allowed: 0 < load_kg <= 100 (kg)")
+        load = check_number("load_kg", load_kg, **load_range)
     if length_m is None:
         rel = {Mode.ISOMETRIC: 1.0, Mode.CONCENTRIC: config.protocol.concentric_start_rel,
                Mode.QUICK_RELEASE: config.protocol.quick_release_start_rel}[mode]
-        length = rel * config.rig.l_m0_m
-    else:
-        length = float(length_m) if _is_real(length_m) else float("nan")
+        length_m = rel * config.rig.l_m0_m
     lo, hi = length_range_m(config)
-    if not math.isfinite(length) or not lo <= length <= hi:
-        raise ValueError(f"length_m = {length_m!r} is out of the model's range; allowed: "
-                         f"{lo:.6g} <= length_m <= {hi:.6g} (m) (l_SEE,0 + 0.4..1.9 l_CE,opt)")
+    length = check_number("length_m", length_m, unit="m", lo=lo, hi=hi,
+                          note="(the model's range: l_SEE,0 + 0.4..1.9 l_CE,opt)")
     return mode, load, length, variant
 
 
@@ -155,9 +133,7 @@ class Rig:
         if not isinstance(extensions, Extensions):
             raise ValueError(f"extensions = {extensions!r}; allowed: an Extensions instance")
         self.extensions = extensions
-        if not (1e-12 <= rtol <= 1e-2):
-            raise ValueError(f"rtol = {rtol!r} is out of range; allowed: 1e-12 <= rtol <= 1e-2")
-        self.rtol = float(rtol)
+        self.rtol = check_number("rtol", rtol, lo=1e-12, hi=1e-2)
         self.P, self.flags = pack(config, self.mode, self.load_kg, self.variant, extensions, self.length_m)
         self._y0 = initial_state(config, self.P, self.flags, self.length_m, extensions)
         self.stats = np.zeros(6)

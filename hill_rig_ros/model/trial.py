@@ -16,12 +16,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from ..checks import check_number
 from ._jit import jit
 from .integrate import STIM_STEP_H, advance, advance_sampled, write_sample
 from .mechanics import (
     P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin, release_phase, rhs,
 )
-from .parameters import Config, Extensions, Mode, ProtocolDefaults, Variant
+from .parameters import Config, Extensions, Mode, ProtocolDefaults, Variant, check_timing
 from .rig import DT_S, DEFAULT_RTOL, SAMPLE_RATE_HZ, Rig
 
 __all__ = ["TrialPlan", "TrialResult", "simulate_trial", "simulate_trial_scipy"]
@@ -43,23 +44,9 @@ class TrialPlan:
     stim_level: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("stim_on_s", "stim_duration_s", "duration_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"{name} = {v!r} is out of range; allowed: finite {name} >= 0 (s)")
-        if self.duration_s < DT_S:
-            raise ValueError(f"duration_s = {self.duration_s!r} is out of range; allowed: duration_s >= 0.001 (s)")
-        if self.duration_s > 600.0:
-            raise ValueError(f"duration_s = {self.duration_s!r} is out of range; allowed: duration_s <= 600 (s)")
-        if self.release_s is not None:
-            v = self.release_s
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not (
-                    0 <= v < self.duration_s):
-                raise ValueError(f"release_s = {v!r} is out of range; allowed: 0 <= release_s < duration_s "
-                                 f"= {self.duration_s:g} (s)")
-        v = self.stim_level
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 <= v <= 1:
-            raise ValueError(f"stim_level = {v!r} is out of range; allowed: 0 <= stim_level <= 1")
+        # values are kept as given (they are written to the trial's metadata as they are)
+        check_timing(self.stim_on_s, self.stim_duration_s, self.duration_s, self.release_s)
+        check_number("stim_level", self.stim_level, lo=0.0, hi=1.0)
 
     @classmethod
     def default(cls, mode, protocol: ProtocolDefaults | None = None) -> "TrialPlan":

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .spline import _finite_positive
+from ...checks import check_choice, check_number
+from .spline import _positive
 
 #: 100 mm reel / 20000 counts per revolution (Sect. 2.1.1), m per count.
 ENCODER_RESOLUTION_M = 0.1 / 20000
@@ -77,10 +78,8 @@ def counts_to_position(counts, counts_per_rev: int = 20000, reel_circumference_m
 
     ``counts`` : integer scalar or array (0 at trial start, + when the load rises).
     """
-    if isinstance(counts_per_rev, bool) or not isinstance(counts_per_rev, (int, np.integer)) \
-            or counts_per_rev <= 0:
-        raise ValueError(f"counts_per_rev must be a positive integer, got {counts_per_rev!r}")
-    circ = _finite_positive("reel_circumference_m", reel_circumference_m, "m")
+    check_number("counts_per_rev", counts_per_rev, integer=True, lo=1)
+    circ = _positive("reel_circumference_m", reel_circumference_m, "m")
     c = np.asarray(counts)
     if not np.issubdtype(c.dtype, np.integer):
         raise ValueError(f"counts must be integers, got dtype {c.dtype}")
@@ -91,13 +90,8 @@ def counts_to_position(counts, counts_per_rev: int = 20000, reel_circumference_m
 def force_from_motion(mass_kg: float, acceleration_m_per_s2, g_m_per_s2: float = 9.81):
     """MTC tension from the load's motion, m (g + a), N (Newton's law for the hanging load;
     valid only while the load hangs free on the MTC, not while it rests or is held)."""
-    m = _finite_positive("mass_kg", mass_kg, "kg")
-    try:
-        g = float(g_m_per_s2)
-    except (TypeError, ValueError):
-        raise ValueError(f"g_m_per_s2 must be a finite number >= 0 m/s^2, got {g_m_per_s2!r}") from None
-    if not math.isfinite(g) or g < 0:
-        raise ValueError(f"g_m_per_s2 must be a finite number >= 0 m/s^2, got {g_m_per_s2!r}")
+    m = _positive("mass_kg", mass_kg, "kg")
+    g = check_number("g_m_per_s2", g_m_per_s2, unit="m/s^2", lo=0.0)
     a = np.asarray(acceleration_m_per_s2, dtype=np.float64)
     f = m * (g + a)
     return float(f) if f.ndim == 0 else f
@@ -107,12 +101,7 @@ def force_valid_mask(smoothed: Smoothed, settle_s: float = 0.0) -> np.ndarray:
     """True where m (g + a) is the MTC force: inside motion segments (the load hangs free
     on the MTC), and at least ``settle_s`` after the segment's onset (s >= 0; the first ms
     after an onset carry the larger end error of any smoother)."""
-    try:
-        settle = float(settle_s)
-    except (TypeError, ValueError):
-        raise ValueError(f"settle_s must be a finite number >= 0 s, got {settle_s!r}") from None
-    if not math.isfinite(settle) or settle < 0:
-        raise ValueError(f"settle_s must be a finite number >= 0 s, got {settle_s!r}")
+    settle = check_number("settle_s", settle_s, unit="s", lo=0.0)
     t = smoothed.time_s
     mask = np.zeros(t.shape, dtype=bool)
     for s in smoothed.segments:
@@ -137,12 +126,9 @@ def detect_motion(position_m, resolution_m: float = ENCODER_RESOLUTION_M, *,
         rest: one segment over the whole record, returned as (0, N)).
     """
     x = np.asarray(position_m, dtype=np.float64)
-    if start not in _STARTS:
-        raise ValueError(f"start must be one of {', '.join(_STARTS)}, got {start!r}")
-    if isinstance(min_rest_samples, bool) or not isinstance(min_rest_samples, (int, np.integer)) \
-            or min_rest_samples < 1:
-        raise ValueError(f"min_rest_samples must be an integer >= 1, got {min_rest_samples!r}")
-    r = _finite_positive("resolution_m", resolution_m, "m")
+    check_choice("start", start, _STARTS)
+    check_number("min_rest_samples", min_rest_samples, integer=True, lo=1)
+    r = _positive("resolution_m", resolution_m, "m")
     n = x.size
     if start == "free" or n == 0:
         return [(0, n)]

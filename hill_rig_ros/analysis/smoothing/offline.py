@@ -9,8 +9,9 @@ from scipy.linalg import cho_solve_banded
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
 from scipy.optimize import minimize_scalar
 
+from ...checks import check_choice, check_number
 from .motion import _STARTS, ENCODER_RESOLUTION_M, Segment, Smoothed, detect_motion
-from .spline import (DEFAULT_PENALTY_ORDER, ONLINE_CUTOFF_HZ, _finite_positive, _min_samples,
+from .spline import (DEFAULT_PENALTY_ORDER, ONLINE_CUTOFF_HZ, _min_samples, _positive,
                      _order, _PenalisedSpline, _select_lam, cutoff_to_lam, lam_to_cutoff)
 
 
@@ -230,40 +231,32 @@ def smooth_record(t_s, position_m, noise_sd_m: float | None = None, *, start: st
     t, x, dt = _check_record(t_s, position_m, m)
     n = x.size
     fs = 1.0 / dt
-    if method not in _METHODS:
-        raise ValueError(f"method must be one of {', '.join(_METHODS)}, got {method!r}")
-    sigma = None if noise_sd_m is None else _finite_positive("noise_sd_m", noise_sd_m, "m")
+    check_choice("method", method, _METHODS)
+    sigma = None if noise_sd_m is None else _positive("noise_sd_m", noise_sd_m, "m")
     if lam is not None and method != "fixed":
         raise ValueError(f"lam is for method='fixed', got method={method!r}")
     if lam is not None and cutoff_hz is not None:
         raise ValueError("give lam or cutoff_hz, not both")
     if lam is not None:
-        lam_floor = _finite_positive("lam", lam, "(dimensionless)")
+        lam_floor = _positive("lam", lam)
         cutoff_to_lam(lam_to_cutoff(lam_floor, fs, m), fs, m)     # range check
     else:
         lam_floor = cutoff_to_lam(ONLINE_CUTOFF_HZ if cutoff_hz is None else cutoff_hz, fs, m)
     fc_floor = lam_to_cutoff(lam_floor, fs, m)
     levels = [lam_floor]
     if method == "adaptive":
-        top = fs / 4.0 if max_cutoff_hz is None else _finite_positive("max_cutoff_hz", max_cutoff_hz, "Hz")
-        if top >= fs / 2 or top < fc_floor:
-            raise ValueError(f"max_cutoff_hz must lie in [{fc_floor!r}, {fs / 2!r}) Hz, got {top!r}")
+        top = fs / 4.0 if max_cutoff_hz is None else check_number(
+            "max_cutoff_hz", max_cutoff_hz, unit="Hz", lo=fc_floor, hi=fs / 2, hi_open=True,
+            hi_name="Nyquist frequency")
         levels = [cutoff_to_lam(f, fs, m) for f in _ladder(fc_floor, top)]
-        kappa = _finite_positive("kappa", kappa, "(noise SDs)")
+        kappa = _positive("kappa", kappa)
     search = 0.0 if max_onset_search_s == 0 else \
-        _finite_positive("max_onset_search_s", max_onset_search_s, "s")
-    if start not in _STARTS:
-        raise ValueError(f"start must be one of {', '.join(_STARTS)}, got {start!r}")
-    if onset_kind not in _ONSETS:
-        raise ValueError(f"onset_kind must be one of {', '.join(_ONSETS)}, got {onset_kind!r}")
+        _positive("max_onset_search_s", max_onset_search_s, "s")
+    check_choice("start", start, _STARTS)
+    check_choice("onset_kind", onset_kind, _ONSETS)
     if onset_s is not None:
-        try:
-            onset_s = float(onset_s)
-        except (TypeError, ValueError):
-            raise ValueError(f"onset_s must be a time within the record, s, got {onset_s!r}") from None
-        if not (math.isfinite(onset_s) and t[0] <= onset_s <= t[-1]):
-            raise ValueError(f"onset_s must lie within the record [{float(t[0])!r}, {float(t[-1])!r}] s, "
-                             f"got {onset_s!r}")
+        onset_s = check_number("onset_s", onset_s, unit="s", lo=float(t[0]), hi=float(t[-1]),
+                               note="(within the record)")
         if start == "free":
             raise ValueError("onset_s needs a record that begins at rest, not start='free'")
         start = "rest"
@@ -353,11 +346,9 @@ def smooth_encoder(position_m, sample_rate_hz: float = 1000.0,
     ``extra_noise_sd_m`` in quadrature); the load is at rest at the first sample unless
     ``start`` says otherwise (the model lab cuts records at stimulation onset or release).
     Other keywords (method, onset_s, ...) go to ``smooth_record``."""
-    fs = _finite_positive("sample_rate_hz", sample_rate_hz, "Hz")
-    r = _finite_positive("resolution_m", resolution_m, "m")
-    extra = float(extra_noise_sd_m)
-    if not math.isfinite(extra) or extra < 0:
-        raise ValueError(f"extra_noise_sd_m must be a finite number >= 0 m, got {extra_noise_sd_m!r}")
+    fs = _positive("sample_rate_hz", sample_rate_hz, "Hz")
+    r = _positive("resolution_m", resolution_m, "m")
+    extra = check_number("extra_noise_sd_m", extra_noise_sd_m, unit="m", lo=0.0)
     x = np.asarray(position_m, dtype=np.float64)
     if x.ndim != 1:
         raise ValueError(f"position_m must be 1-dimensional, got shape {x.shape}")

@@ -8,8 +8,9 @@ from typing import Sequence
 import numpy as np
 from scipy.linalg import cho_solve_banded
 
+from ...checks import check_number
 from .motion import ENCODER_RESOLUTION_M
-from .spline import (DEFAULT_PENALTY_ORDER, ONLINE_CUTOFF_HZ, _finite_positive, _min_samples,
+from .spline import (DEFAULT_PENALTY_ORDER, ONLINE_CUTOFF_HZ, _min_samples, _positive,
                      _order, _PenalisedSpline, cutoff_to_lam, lam_to_cutoff)
 
 
@@ -82,9 +83,7 @@ def _online_kernels(lam: float, m: int, tol: float, lag: int | None):
                 break
             L += 1
     else:
-        L = lag
-        if L >= mid:
-            raise ValueError(f"lag_samples must be < {mid}, got {lag!r}")
+        L = check_number("lag_samples", lag, integer=True, lo=1, hi=mid, hi_open=True)
     K = _moment_corrected(H[:, mid - L:mid + L + 1], 2 * m - 1)
     # rows for the first L samples of a segment (columns 0..i+L of a 4L+1 window)
     left = {}
@@ -123,28 +122,22 @@ class OnlineSmoother:
                  penalty_order: int = DEFAULT_PENALTY_ORDER, lag_samples: int | None = None,
                  detect_rest: bool = True, min_rest_samples: int = 10,
                  tail_tolerance: float = 1e-4):
-        self.sample_rate_hz = _finite_positive("sample_rate_hz", sample_rate_hz, "Hz")
-        self.resolution_m = _finite_positive("resolution_m", resolution_m, "m")
+        self.sample_rate_hz = _positive("sample_rate_hz", sample_rate_hz, "Hz")
+        self.resolution_m = _positive("resolution_m", resolution_m, "m")
         self.penalty_order = m = _order(penalty_order)
         if lam is not None and cutoff_hz is not None:
             raise ValueError("give lam or cutoff_hz, not both")
         if lam is None:
             lam = cutoff_to_lam(ONLINE_CUTOFF_HZ if cutoff_hz is None else cutoff_hz,
                                 self.sample_rate_hz, m)
-        self.lam = _finite_positive("lam", lam, "(dimensionless)")
+        self.lam = _positive("lam", lam)
         cutoff_to_lam(lam_to_cutoff(self.lam, self.sample_rate_hz, m), self.sample_rate_hz, m)
         self.cutoff_hz = lam_to_cutoff(self.lam, self.sample_rate_hz, m)
-        tol = _finite_positive("tail_tolerance", tail_tolerance, "(fraction)")
-        if isinstance(min_rest_samples, bool) or not isinstance(min_rest_samples, (int, np.integer)) \
-                or min_rest_samples < 1:
-            raise ValueError(f"min_rest_samples must be an integer >= 1, got {min_rest_samples!r}")
-        self.min_rest_samples = int(min_rest_samples)
+        tol = _positive("tail_tolerance", tail_tolerance)
+        self.min_rest_samples = check_number("min_rest_samples", min_rest_samples, integer=True, lo=1)
         self.detect_rest = bool(detect_rest)
         if lag_samples is not None:
-            if isinstance(lag_samples, bool) or not isinstance(lag_samples, (int, np.integer)) \
-                    or lag_samples < 1:
-                raise ValueError(f"lag_samples must be an integer >= 1, got {lag_samples!r}")
-            lag_samples = int(lag_samples)
+            lag_samples = check_number("lag_samples", lag_samples, integer=True, lo=1)
         L, K, left = _online_kernels(self.lam, m, tol, lag_samples)
         self.lag_samples = L
         W = 2 * L + 1

@@ -15,6 +15,8 @@ from scipy.interpolate import BSpline
 from scipy.linalg import cho_solve_banded, cholesky_banded
 from scipy.optimize import brentq, minimize_scalar
 
+from ...checks import check_choice, check_number
+
 #: Default penalty order m (spline degree 2m - 1 = 7).
 DEFAULT_PENALTY_ORDER = 4
 #: Half-gain frequency of the online estimator's fixed lam, Hz: the rig's eigen-
@@ -30,21 +32,12 @@ _FC_MIN_PER_SAMPLE = {2: 0.001, 3: 0.004, 4: 0.01, 5: 0.03}
 
 
 # ------------------------------------------------------------------ small helpers --
-def _finite_positive(name: str, value: Any, unit: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number > 0 {unit}, got {value!r}") from None
-    if isinstance(value, bool) or not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f"{name} must be a finite number > 0 {unit}, got {value!r}")
-    return v
+def _positive(name: str, value: Any, unit: str = "1") -> float:
+    return check_number(name, value, unit=unit, lo=0.0, lo_open=True)
 
 
 def _order(penalty_order: Any) -> int:
-    if isinstance(penalty_order, bool) or penalty_order not in _ORDERS:
-        raise ValueError(f"penalty_order must be one of {', '.join(map(str, _ORDERS))}, "
-                         f"got {penalty_order!r}")
-    return int(penalty_order)
+    return check_choice("penalty_order", penalty_order, _ORDERS)
 
 
 def _min_samples(m: int) -> int:
@@ -56,23 +49,21 @@ def cutoff_to_lam(cutoff_hz: float, sample_rate_hz: float = 1000.0,
                   penalty_order: int = DEFAULT_PENALTY_ORDER) -> float:
     """lam on the sample-index abscissa whose interior gain 1 / (1 + lam w^(2m)) is 1/2 at
     ``cutoff_hz`` (w = 2 pi f / sample_rate_hz, rad per sample)."""
-    fs = _finite_positive("sample_rate_hz", sample_rate_hz, "Hz")
-    fc = _finite_positive("cutoff_hz", cutoff_hz, "Hz")
-    if fc >= fs / 2:
-        raise ValueError(f"cutoff_hz must be below the Nyquist frequency {fs / 2:g} Hz, got {cutoff_hz!r}")
+    fs = _positive("sample_rate_hz", sample_rate_hz, "Hz")
     m = _order(penalty_order)
     lo = _FC_MIN_PER_SAMPLE[m] * fs
-    if fc < lo * (1 - 1e-12):
-        raise ValueError(f"cutoff_hz must be >= {lo:g} Hz for penalty_order {m} at {fs:g} Hz "
-                         f"(stronger smoothing loses precision), got {cutoff_hz!r}")
+    # the tolerance lets a cutoff come back through lam_to_cutoff
+    fc = check_number("cutoff_hz", cutoff_hz, unit="Hz", lo=lo * (1 - 1e-12), hi=fs / 2, hi_open=True,
+                      hi_name="Nyquist frequency",
+                      note=f"(penalty_order {m} at {fs:g} Hz: stronger smoothing loses precision)")
     return float((2.0 * math.pi * fc / fs) ** (-2 * m))
 
 
 def lam_to_cutoff(lam: float, sample_rate_hz: float = 1000.0,
                   penalty_order: int = DEFAULT_PENALTY_ORDER) -> float:
     """Inverse of ``cutoff_to_lam``: half-gain frequency (Hz) of lam."""
-    lam = _finite_positive("lam", lam, "(dimensionless)")
-    fs = _finite_positive("sample_rate_hz", sample_rate_hz, "Hz")
+    lam = _positive("lam", lam)
+    fs = _positive("sample_rate_hz", sample_rate_hz, "Hz")
     m = _order(penalty_order)
     return float(lam ** (-1.0 / (2 * m)) * fs / (2.0 * math.pi))
 

@@ -1,0 +1,101 @@
+"""Checks of single values at the boundary (config files, CLI, node parameters, files read).
+
+One message shape everywhere, so that a user reading any error learns the same four facts:
+where (the file, when given), which field, which value, and what is allowed (range and
+unit)::
+
+    table2.yaml: muscle.R_SE = 1.5 is out of range; allowed: 0 <= R_SE <= 1
+    load_kg = 'heavy' is not a number; allowed: 0 < load_kg <= 100 (kg)
+    mode = 'eccentric' is unknown; allowed: isometric, concentric, quick_release
+
+Standard library only (no numpy, no ROS): every layer may import it.
+"""
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Any, Iterable
+
+__all__ = ["check_number", "check_choice", "range_text", "is_real"]
+
+
+def is_real(value: Any) -> bool:
+    """A real number (int, float, numpy scalar), not a bool and not a string (numpy's
+    bool is no numbers.Real)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _g(x: float) -> str:
+    return f"{x:g}"
+
+
+def range_text(name: str, *, unit: str = "1", lo: float | None = None,
+               hi: float | None = None, lo_open: bool = False, hi_open: bool = False,
+               integer: bool = False, hi_name: str | None = None) -> str:
+    """What is allowed, e.g. '0 < load_kg <= 100 (kg)', 'integer counts_per_rev >= 1',
+    'release_s < duration_s = 1.2 (s)'. The last dotted part of ``name`` is shown; a
+    unit of '1' or '' (dimensionless) is not."""
+    field = name.rsplit(".", 1)[-1]
+    hi_s = None if hi is None else (f"{hi_name} = {_g(hi)}" if hi_name else _g(hi))
+    if lo is not None and hi is not None:
+        text = f"{_g(lo)} {'<' if lo_open else '<='} {field} {'<' if hi_open else '<='} {hi_s}"
+    elif lo is not None:
+        text = f"{field} {'>' if lo_open else '>='} {_g(lo)}"
+    elif hi is not None:
+        text = f"{field} {'<' if hi_open else '<='} {hi_s}"
+    else:
+        text = f"finite {field}"
+    if integer:
+        text = "integer " + text
+    return text + (f" ({unit})" if unit not in ("", "1") else "")
+
+
+def check_number(name: str, value: Any, *, unit: str = "1", lo: float | None = None,
+                 hi: float | None = None, lo_open: bool = False, hi_open: bool = False,
+                 integer: bool = False, hi_name: str | None = None, where: str | None = None,
+                 note: str | None = None, error: type[Exception] = ValueError) -> Any:
+    """``value`` as a float (an int with ``integer=True``) if it is a finite real number
+    within the range, else ``error`` with the message
+
+        [where: ]name = value is not a number | not an integer | not finite | out of range;
+        allowed: <range_text> [note]
+
+    ``name`` is the field as the user wrote it (dotted for nested keys: 'muscle.R_SE');
+    ``unit`` its SI unit; ``lo``/``hi`` the bounds (open with ``lo_open``/``hi_open``);
+    ``hi_name`` names a bound that is another field ('duration_s'); ``where`` the file
+    or object; ``note`` an explanation appended to the allowed range. Bools and strings
+    are not numbers; ``integer`` takes int and numpy integers only.
+    """
+    if not is_real(value):
+        problem = "is not a number"
+    elif integer and not isinstance(value, numbers.Integral):
+        problem = "is not an integer"
+    elif not math.isfinite(float(value)):
+        problem = "is not finite"
+    else:
+        v = int(value) if integer else float(value)
+        below = lo is not None and (v <= lo if lo_open else v < lo)
+        above = hi is not None and (v >= hi if hi_open else v > hi)
+        if not (below or above):
+            return v
+        problem = "is out of range"
+    allowed = range_text(name, unit=unit, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open,
+                         integer=integer, hi_name=hi_name)
+    prefix = f"{where}: " if where else ""
+    tail = f" {note}" if note else ""
+    raise error(f"{prefix}{name} = {value!r} {problem}; allowed: {allowed}{tail}")
+
+
+def check_choice(name: str, value: Any, allowed: Iterable[Any], *, where: str | None = None,
+                 error: type[Exception] = ValueError) -> Any:
+    """``value`` if it is one of ``allowed`` (compared by equality; Enum members by their
+    value too), else ``error``: '[where: ]name = value is unknown; allowed: a, b, c'."""
+    allowed = list(allowed)
+    raw = getattr(value, "value", value)
+    if not isinstance(raw, bool):  # True == 1: a bool is no choice among numbers
+        for a in allowed:
+            if value == a or raw == getattr(a, "value", a):
+                return a
+    shown = ", ".join(str(getattr(a, "value", a)) for a in allowed)
+    prefix = f"{where}: " if where else ""
+    raise error(f"{prefix}{name} = {value!r} is unknown; allowed: {shown}")
