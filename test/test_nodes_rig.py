@@ -374,7 +374,7 @@ def test_params_file_and_overrides_at_start_up():
 def test_bad_start_up_parameter_is_refused_with_its_reason(ros):
     with pytest.raises(ValueError, match="variant = 'x' refused: allowed values are"):
         RigNode(context=ros.ctx, parameter_overrides=[Parameter("variant", value="x")])
-    with pytest.raises(ValueError, match="out of the model's range"):
+    with pytest.raises(ValueError, match=r"length_m = 0.15 is out of range; allowed: 0.051 <= length_m <= 0.0735 \(m\)"):
         RigNode(context=ros.ctx, parameter_overrides=[Parameter("length_m", value=0.15)])
 
 
