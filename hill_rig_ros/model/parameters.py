@@ -14,9 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
 from ..checks import check_choice, check_number, range_text
+from ..resources import load_yaml, share_file
 
 __all__ = [
     "Mode", "Variant", "Activation", "HillActivation", "Phase",
@@ -82,19 +81,9 @@ def _range_text(f: dataclasses.Field) -> str:
     return range_text(f.name, **_bounds(f))
 
 
-def _yaml_number(value: Any) -> Any:
-    """PyYAML reads 1e3 (no sign, no dot) as a string: such a string as a float."""
-    if isinstance(value, str):
-        try:
-            return float(value)
-        except ValueError:
-            pass
-    return value
-
-
 def check_value(owner: str, f: dataclasses.Field, value: Any) -> float:
     """Validate one numeric value against its field's range; return it as float."""
-    return check_number(f"{owner}.{f.name}", _yaml_number(value), **_bounds(f), error=ConfigError)
+    return check_number(f"{owner}.{f.name}", value, **_bounds(f), error=ConfigError)
 
 
 class _Validated:
@@ -334,18 +323,9 @@ class Config:
 
 
 def default_config_path() -> Path:
-    """config/table2.yaml from the source tree, or from the installed share directory."""
-    here = Path(__file__).resolve()
-    candidates = [here.parents[2] / "config" / "table2.yaml"]
-    try:  # installed as a ROS package: <prefix>/share/hill_rig_ros/config/table2.yaml
-        import sys
-        candidates.append(Path(sys.prefix) / "share" / "hill_rig_ros" / "config" / "table2.yaml")
-    except Exception:  # pragma: no cover
-        pass
-    for c in candidates:
-        if c.is_file():
-            return c
-    raise FileNotFoundError("config/table2.yaml not found (looked in: " + ", ".join(map(str, candidates)) + ")")
+    """config/table2.yaml: source tree, ament share directory or <sys.prefix>/share
+    (``hill_rig_ros.resources.share_file``)."""
+    return share_file("config/table2.yaml")
 
 
 def _section(data: Mapping[str, Any], cls: type, name: str, src: str, *, required: bool = True) -> Any:
@@ -389,11 +369,11 @@ def _protocol(raw: Any, src: str) -> ProtocolDefaults:
             vals = raw[key]
             if not isinstance(vals, (list, tuple)) or not vals:
                 raise ConfigError(f"{src}: protocol.{key} = {vals!r}; allowed: non-empty list of positive numbers")
-            kw[key] = tuple(check_number(f"protocol.{key}[{i}]", _yaml_number(v), unit=unit, lo=0.0, lo_open=True,
+            kw[key] = tuple(check_number(f"protocol.{key}[{i}]", v, unit=unit, lo=0.0, lo_open=True,
                                          where=src, error=ConfigError) for i, v in enumerate(vals))
     for key in ("concentric_start_rel", "quick_release_start_rel"):
         if key in raw:
-            kw[key] = check_number(f"protocol.{key}", _yaml_number(raw[key]), lo=0.5, hi=1.5, where=src,
+            kw[key] = check_number(f"protocol.{key}", raw[key], lo=0.5, hi=1.5, where=src,
                                    error=ConfigError)
     keys = ("stim_on_s", "stim_duration_s", "duration_s", "release_s")
     for mode in Mode:
@@ -406,7 +386,7 @@ def _protocol(raw: Any, src: str) -> ProtocolDefaults:
             if unknown:
                 raise ConfigError(f"{src}: unknown key(s) protocol.{mode.value}.{', '.join(unknown)}")
             old = base.plan_defaults(mode)
-            vals = [_yaml_number(d.get(k, getattr(old, k))) for k in keys]
+            vals = [d.get(k, getattr(old, k)) for k in keys]
             kw[mode.value] = ModePlanDefaults(*check_timing(
                 *vals, prefix=f"protocol.{mode.value}.", where=src, error=ConfigError))
     unknown = sorted(set(raw) - {f.name for f in dataclasses.fields(ProtocolDefaults)})
@@ -422,12 +402,7 @@ def load_config(path: str | Path | None = None) -> Config:
     """
     p = Path(path) if path is not None else default_config_path()
     src = str(p)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{src}: parameter file not found") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{src}: not valid YAML: {exc}") from None
+    data = load_yaml(p, what="parameter file", error=ConfigError)
     if not isinstance(data, Mapping):
         raise ConfigError(f"{src}: top level must be a mapping")
     fmt = data.get("format", "hill-rig-params/1")

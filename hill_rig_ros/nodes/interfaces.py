@@ -12,11 +12,10 @@ from __future__ import annotations
 import functools
 import importlib
 import os
-import sys
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
+from ..resources import load_yaml, share_file
 
 __all__ = ["Contract", "contract", "contract_path", "resolve", "sample_columns"]
 
@@ -33,19 +32,7 @@ def contract_path() -> Path:
         if not p.is_file():
             raise FileNotFoundError(f"{_ENV}={env!r} is not a file")
         return p
-    candidates = [Path(__file__).resolve().parents[2] / "msg_defs" / "interfaces.yaml"]
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory("hill_rig_ros")) / "msg_defs"
-                          / "interfaces.yaml")
-    except Exception:  # not installed in an ament index (plain source tree / pip -e)
-        pass
-    candidates.append(Path(sys.prefix) / "share" / "hill_rig_ros" / "msg_defs" / "interfaces.yaml")
-    for c in candidates:
-        if c.is_file():
-            return c
-    raise FileNotFoundError("msg_defs/interfaces.yaml not found (looked in: "
-                            + ", ".join(map(str, candidates)) + ")")
+    return share_file("msg_defs/interfaces.yaml")
 
 
 _QOS_KEYS = {"reliability": ("reliable", "best_effort"),
@@ -83,7 +70,7 @@ class Contract:
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Contract":
         p = Path(path) if path is not None else contract_path()
-        return cls(yaml.safe_load(p.read_text()), str(p))
+        return cls(load_yaml(p, what="interface contract"), str(p))
 
     # -- lookups ----------------------------------------------------------------------
     def endpoint(self, node: str, kind: str, key: str) -> dict:
