@@ -10,9 +10,9 @@ that the tests assert and their justification are in ``docs/peer-comparison.md``
 
 Layout: loaders and comparison helpers are pure numpy (no scipy, no ROS); ``compare``
 runs our matching trials through ``simulate_trial`` and ``main`` prints the table
-(``python3 -m hill_rig_ros.model.peer``). It lives in the package, not in test/, so the
-benchmarks, the docs and the model lab use one definition of "matching condition" and
-"deviation"; nothing else in the core imports it.
+(``python3 -m hill_rig_ros.model.peer``). It lives in the package, not in test/, so that
+the table in docs/peer-comparison.md and test/test_model_peer.py (its only importer) use
+one definition of "matching condition" and "deviation"; nothing else imports it.
 
 Conventions of the peer files (checked against the data, see the docs):
 - concentric_piglet_<g>g.dat: time (s, 0 at lift-off), vel (m/s, shortening > 0);
