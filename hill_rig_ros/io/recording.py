@@ -208,6 +208,11 @@ def write_trial(directory: str | os.PathLike, name: str, columns: Mapping[str, A
 # ---------------------------------------------------------------------------------
 # reader
 
+def _item(mapping: str, key: str, doc: str) -> property:
+    """Read-only property for ``self.<mapping>[key]``."""
+    return property(lambda self: getattr(self, mapping)[key], doc=doc)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Trial:
     """One recorded trial, as read from disk.
@@ -236,29 +241,12 @@ class Trial:
         return self.path.with_name(self.name + ".json")
 
     # metadata
-    @property
-    def mode(self) -> str:
-        """'isometric', 'concentric' or 'quick_release'."""
-        return self.meta["mode"]
-
-    @property
-    def load_kg(self) -> float | None:
-        """Load mass, kg (None in isometric mode)."""
-        return self.meta["load_kg"]
-
-    @property
-    def mtc_length_m(self) -> float:
-        """MTC length, m: fixed length (isometric) or start length."""
-        return self.meta["mtc_length_m"]
-
-    @property
-    def release_time_s(self) -> float | None:
-        """Release instant, s from trial start (None unless quick_release)."""
-        return self.meta["release_time_s"]
-
-    @property
-    def sample_rate_hz(self) -> float:
-        return self.meta["sample_rate_hz"]
+    mode = _item("meta", "mode", "'isometric', 'concentric' or 'quick_release'.")
+    load_kg = _item("meta", "load_kg", "Load mass, kg (None in isometric mode).")
+    mtc_length_m = _item("meta", "mtc_length_m", "MTC length, m: fixed length (isometric) or start length.")
+    release_time_s = _item("meta", "release_time_s",
+                           "Release instant, s from trial start (None unless quick_release).")
+    sample_rate_hz = _item("meta", "sample_rate_hz", "Sample rate, Hz.")
 
     @property
     def n_samples(self) -> int:
@@ -275,21 +263,10 @@ class Trial:
         return self.meta.get("simulation")
 
     # columns
-    @property
-    def time_s(self) -> np.ndarray:
-        return self.columns["time_s"]
-
-    @property
-    def stim(self) -> np.ndarray:
-        return self.columns["stim"]
-
-    @property
-    def encoder_counts(self) -> np.ndarray:
-        return self.columns["encoder_counts"]
-
-    @property
-    def force_N(self) -> np.ndarray | None:
-        return self.columns["force_N"]
+    time_s = _item("columns", "time_s", "Sample times, s (k / sample_rate_hz).")
+    stim = _item("columns", "stim", "Stimulation level of each sample, 0..1.")
+    encoder_counts = _item("columns", "encoder_counts", "Encoder counts, int64 (0 at trial start).")
+    force_N = _item("columns", "force_N", "Force reading, N (NaN: no reading; None: no transducer).")
 
     @property
     def force_raw(self) -> np.ndarray | None:

@@ -242,6 +242,26 @@ def _event_value(y, phase, P, flags):
 
 
 @jit
+def _locate(y, f0, k3, k4, k5, k6, f1, y1, h, dense_dopri, ye, phase, P, flags, kink, s0_taut):
+    """Fraction theta of the step h where the dense output first crosses the event
+    (kink False: _event_value > 0) or the SEE slack/taut kink (kink True: the sign of
+    _slack_value differs from s0_taut); 60 bisections, the upper end returned."""
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        _interpolate(y, f0, k3, k4, k5, k6, f1, y1, h, mid, dense_dopri, ye)
+        if kink:
+            past = (_slack_value(ye, P) > 0.0) != s0_taut
+        else:
+            past = _event_value(ye, phase, P, flags) > 0.0
+        if past:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+@jit
 def _partial_step(y, f0, he, stiff, J, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt, ye, err, W, b,
                   sampled, t, out, phase_out, k_next, dt, ys, stats):
     """Step of size he (to a located event or kink) from y into y, writing the samples it covers.
@@ -338,16 +358,7 @@ def advance_sampled(y, t0, t1, stim, phase, P, flags, h, rtol, stats, dt, out, p
             # (a load that has just left its support starts FREE with g0 = 0 exactly)
             crossed = (phase == P_RESTING or phase == P_FREE) and g0 <= 0.0 and g1 > 0.0
             if crossed:
-                lo, hi = 0.0, 1.0
-                for _ in range(60):
-                    mid = 0.5 * (lo + hi)
-                    _interpolate(y, f0, k3, k4, k5, k6, f1, y1, h, mid, not stiff, ye)
-                    gm = _event_value(ye, phase, P, flags)
-                    if gm > 0.0:
-                        hi = mid
-                    else:
-                        lo = mid
-                he = hi * h
+                he = _locate(y, f0, k3, k4, k5, k6, f1, y1, h, not stiff, ye, phase, P, flags, False, False) * h
                 k_next = _partial_step(y, f0, he, stiff, J, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt,
                                        ye, err, W, b, sampled, t, out, phase_out, k_next, dt, ys, stats)
                 t = t + he
@@ -378,15 +389,7 @@ def advance_sampled(y, t0, t1, stim, phase, P, flags, h, rtol, stats, dt, out, p
             # onset of Eq. 4 at l_SEE,0 (third derivative unbounded) instead of across it.
             s1 = _slack_value(y1, P) if phase == P_FREE else s0
             if phase == P_FREE and not skip_kink and (s0 > 0.0) != (s1 > 0.0):
-                lo, hi = 0.0, 1.0
-                for _ in range(60):
-                    mid = 0.5 * (lo + hi)
-                    _interpolate(y, f0, k3, k4, k5, k6, f1, y1, h, mid, not stiff, ye)
-                    if (_slack_value(ye, P) > 0.0) != (s0 > 0.0):
-                        hi = mid
-                    else:
-                        lo = mid
-                he = hi * h
+                he = _locate(y, f0, k3, k4, k5, k6, f1, y1, h, not stiff, ye, phase, P, flags, True, s0 > 0.0) * h
                 k_next = _partial_step(y, f0, he, stiff, J, stim, phase, P, flags, k2, k3, k4, k5, k6, f1, yt,
                                        ye, err, W, b, sampled, t, out, phase_out, k_next, dt, ys, stats)
                 for i in range(N):
