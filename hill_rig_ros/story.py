@@ -83,6 +83,8 @@ def run_story(out: Path, *, params: str | None = None, seed: int = 0, use_ros: b
             *(fmt(gain.get(k)) for k in ("velocity_rmse_base_m_per_s", "velocity_rmse_extended_m_per_s",
                                          "force_rmse_base_N", "force_rmse_extended_N"))))
     _say(f"wrote {out / 'RESULT.json'} and {out / 'report'} in {time.perf_counter() - t0:.1f} s")
+    from .measured_story import run_measured_story  # the measured story: the paper's own experiment
+    run_measured_story(out / "measured", params=params)
     return 0 if result["cause"] else 1
 
 

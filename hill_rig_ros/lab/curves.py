@@ -32,6 +32,7 @@ and fall times (isometric).
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -420,3 +421,163 @@ def summarize_sigmas(curves: Sequence[LabCurve]) -> list[dict]:
     """Noise per curve by both estimators (for reports and the agreement test)."""
     return [{"curve": c.name, "sigma": c.sigma, "sigma_check": c.sigma_check, "source": c.sigma_source,
              "unit": "N" if c.observable == "force_time" else "m/s"} for c in curves]
+
+
+# ---------------------------------------------------------------------------------
+# the lab on a curve dataset
+
+def dataset_curves(dataset_dir) -> list[LabCurve]:
+    """The LabCurves of a dataset directory (its ``hill-rig-curve/*`` pairs)."""
+    from ..io.curve import read_curves
+    return load_curves(read_curves(dataset_dir))
+
+
+def _finite(x):
+    """JSON-ready copy: numpy scalars -> Python, non-finite numbers -> None."""
+    if isinstance(x, dict):
+        return {str(k): _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    return x
+
+
+def _rmse(d: np.ndarray | None) -> float | None:
+    if d is None or d.size == 0 or not np.all(np.isfinite(d)):
+        return None
+    return float(np.sqrt(np.mean(d * d)))
+
+
+def _held_out_errors(curves, pr, lr) -> dict[str, float | None]:
+    """Per curve: RMS error (curve units) of the prediction at its group's leave-one-out
+    parameters (the lab's ``loo_refit`` simulations)."""
+    out = {}
+    for i, c in enumerate(curves):
+        p = (lr.predictions.get(c.group) or {}).get(pr.trial_condition[i]) if lr is not None else None
+        out[c.name] = _rmse(c.model_minus_data(p)) if p is not None and p.ok else None
+    return out
+
+
+def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | None = None, nuisance=None,
+                   tolerance: float = 0.5, free: Sequence[str] | None = None, penalty: float | None = None,
+                   json_path=None, progress=None) -> dict:
+    """The model lab on the measured curves of a dataset (docs/measured-data.md).
+
+    Every curve is an observation of the lab's fit (``LabCurve``: its condition, its own
+    noise channel with the digitizing error estimated from the curve, ``model_minus_data``);
+    the lab's own stages run unchanged on them: the base fit (standard Hill model with the
+    nuisances), the screen/refine ranking of the mechanism library with leave-one-group-out
+    refits (groups: one load — its concentric and quick-release curves — or one isometric
+    length), and the verdict (a cause only when it fits within the noise and explains the
+    held-out misfit; else ``unexplained``). The held-out gain is stated per curve: RMS error of
+    the leave-one-out predictions of the base model and of the best candidate.
+
+    Returns a dict in the spirit of RESULT.json (``hill-rig-lab-result/1`` keys where they
+    apply, plus ``curves``); ``_specs`` holds the fitted base and best-candidate models.
+    """
+    import json as _json
+    import time as _time
+    from pathlib import Path as _Path
+    from ..model import load_config
+    from . import api
+    from .identify import FitProblem, fit, free_specs
+    from .mechanisms import BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, base_spec, mechanism_names
+    from .select import judge, loo_refit, rank, refine
+    from .simulate import Predictor
+    t0 = _time.perf_counter()
+    opts = dict(api.THOROUGH)
+    if effort == "fast":
+        opts.update(api.FAST)
+    elif isinstance(effort, dict):
+        opts.update(effort)
+    elif effort != "thorough":
+        raise ValueError(f"effort = {effort!r}; allowed: 'thorough', 'fast' or a mapping")
+    config = load_config(params)
+    curves = dataset_curves(dataset_dir)
+    if not curves:
+        raise ValueError(f"dataset {dataset_dir}: no measured curves (hill-rig-curve/1) found")
+    free_names = list(DEFAULT_FREE if free is None else free)
+    for n in free_names:
+        if n not in BASE_PARAMETERS:
+            raise ValueError(f"free parameter {n!r} is unknown; allowed: {', '.join(BASE_PARAMETERS)}")
+    nopts = api._nuisance_options(nuisance)
+    base_free = free_specs(free_names) + [p for p in nopts.free_specs(config) if p.name not in free_names]
+    file_spec = base_spec(config)
+    say = progress if callable(progress) else (lambda m: None)
+    with Predictor(curves, workers=workers) as pr:
+        prob = FitProblem(pr, file_spec, base_free, label="base fit (curves)", nuisance=nopts)
+        say(f"lab on curves: {len(curves)} curves, {len(base_free)} parameters")
+        base = fit(prob, max_nfev=opts["base_nfev"])
+        rk = rank(pr, base, file_spec, base_free, top=opts["top"], screen_nfev=opts["screen_nfev"],
+                  refine_nfev=opts["refine_nfev"], penalty=penalty, loo_iter=opts["loo_iter"])
+        vd = judge(rk, tolerance)
+        base_c = rk.candidates[NONE]
+        best = vd.best_candidate if vd.best_candidate in MECHANISMS else None
+        best_c = rk.candidates[best] if best else None
+        if best_c is not None and best_c.fine is None:
+            best_c.fine = refine(pr, best_c, base_free, max_nfev=opts["refine_nfev"])
+            best_c.loo = loo_refit(best_c.fine, file_spec, n_iter=opts["loo_iter"])
+            best_c.stage = "refined"
+        held_base = _held_out_errors(curves, pr, base_c.loo)
+        held_best = _held_out_errors(curves, pr, best_c.loo) if best_c else {}
+        base_fit = base_c.fine or base
+        n_sims = pr.n_simulations
+    ranking = [{"cause": name, "score": api._num(c.score), "stage": c.stage, "n_parameters": c.n_params,
+                "held_out_cost_per_sample": api._num(c.loo.score_over(c.loo.score_groups) if c.loo else None),
+                "in_sample_cost_per_sample": api._num(c.best_fit.cost_per_sample if c.best_fit else None),
+                "parameters": ({p.spec.name: api._num(c.best_fit.values.get(p.spec.name))
+                                for p in MECHANISMS[name].parameters} if name in MECHANISMS and c.best_fit else {})}
+               for name, c in ((n, rk.candidates[n]) for n in rk.order)]
+    per_curve = {}
+    for c in curves:
+        b, e = held_base.get(c.name), held_best.get(c.name)
+        per_curve[c.name] = {"observable": c.observable, "label": c.label,
+                             "unit": "N" if c.observable == "force_time" else "m/s",
+                             "noise_sd": c.sigma, "noise_sd_check": c.sigma_check,
+                             "held_out_rmse_base": b, "held_out_rmse_best": e,
+                             "gain": (b / e) if b and e else None}
+    findings = []
+    for obs, word in (("velocity_time", "concentric velocity"), ("force_velocity", "quick-release velocity at force"),
+                      ("force_time", "isometric force")):
+        rows = [per_curve[c.name] for c in curves if c.observable == obs]
+        bs = [r["held_out_rmse_base"] for r in rows if r["held_out_rmse_base"] is not None]
+        es = [r["held_out_rmse_best"] for r in rows if r["held_out_rmse_best"] is not None]
+        if bs and es:
+            scale, unit = (1.0, "N") if obs == "force_time" else (1e3, "mm/s")
+            findings.append(f"held out, {word}: RMS error {scale * float(np.sqrt(np.mean(np.square(bs)))):.3g} {unit} "
+                            f"(fitted standard Hill model) -> {scale * float(np.sqrt(np.mean(np.square(es)))):.3g} "
+                            f"{unit} (+ {best})")
+    result = {
+        "format": api.RESULT_FORMAT, "dataset": str(dataset_dir), "parameter_file": str(config.source),
+        "n_trials": 0, "n_curves": len(curves),
+        "cause": vd.cause, "unexplained": vd.cause == "unexplained", "best_candidate": vd.best_candidate,
+        "explained_fraction": api._num(vd.explained_fraction),
+        "explained_fraction_in_sample": api._num(vd.explained_fraction_in_sample),
+        "best_scored": rk.winner, "ranking": ranking,
+        "margin": api._num(rk.margin), "margin_groups_fraction": api._num(rk.margin_groups),
+        "penalty_per_parameter": api._num(rk.penalty_per_param),
+        "goodness_of_fit": api._clean(vd.goodness) if hasattr(api, "_clean") else None,
+        "findings": findings, "notes": rk.notes + vd.notes,
+        "curves": per_curve,
+        "base_fit": {"cost_per_sample": api._num(base_fit.cost_per_sample),
+                     "parameters": {n: e.as_dict() for n, e in base_fit.estimates.items()}},
+        "best_fit": (None if best_c is None else
+                     {"mechanism": best, "cost_per_sample": api._num(best_c.fine.cost_per_sample),
+                      "parameters": {n: e.as_dict() for n, e in best_c.fine.estimates.items()}}),
+        "causes_known": list(mechanism_names()) + ["unexplained"],
+        "timing": {"seconds": round(_time.perf_counter() - t0, 2), "simulations": n_sims},
+    }
+    result = _finite(result)
+    if json_path is not None:
+        p = _Path(json_path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_name(f".{p.name}.tmp")
+        tmp.write_text(_json.dumps(result, indent=2) + "\n")
+        os.replace(tmp, p)
+    result["_specs"] = {"base_fit": base_fit.spec, "extended_fit": best_c.fine.spec if best_c else None}
+    return result
