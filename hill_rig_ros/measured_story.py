@@ -93,7 +93,7 @@ def evaluate(curves, spec) -> dict:
     from .lab.simulate import _simulate
     out = {}
     for c in curves:
-        p = _simulate(spec, c.condition)
+        p = _simulate(spec, c.record_condition)   # the whole record: the relaxation is a feature
         if not p.ok:
             out[c.name] = {"ok": False, "error": p.error}
             continue
@@ -324,8 +324,12 @@ def _write_report(path: Path, r: dict) -> None:
             L += ["", "### What the best-fit standard Hill model still gets wrong", ""]
             L += [f"- {ln}" for ln in r["fitted_base_model"]["findings"]]
     L += ["", "## Figures", ""] + [f"![{Path(p).stem}](figures/{Path(p).name})" for p in r["figures"]]
-    L += ["", "## Digitizing error per curve", "", "| curve | SD | second estimator | unit |", "|---|---|---|---|"]
-    L += [f"| {n['curve']} | {n['sigma']:.3g} | {n['sigma_check']:.3g} | {n['unit']} |" for n in r["noise"]]
+    L += ["", "## Digitizing error", "", "Per curve by two independent estimators; the fit uses one SD per figure "
+          "(the median of its curves).", "",
+          "| curve | this curve (neighbour differences) | second estimator (local quadratic) | used (figure) | unit |",
+          "|---|---|---|---|---|"]
+    L += [f"| {n['curve']} | {n['sigma_curve']:.3g} | {n['sigma_check']:.3g} | {n['sigma']:.3g} | {n['unit']} |"
+          for n in r["noise"]]
     path.write_text("\n".join(L) + "\n")
 
 

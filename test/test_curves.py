@@ -68,7 +68,7 @@ def test_digitizing_error_agrees_between_the_two_estimators(curves):
     n_checked = 0
     for c in curves.values():
         if c.residual_index.size >= 50:
-            ratio = c.sigma / c.sigma_check
+            ratio = c.sigma_curve / c.sigma_check
             assert 0.5 <= ratio <= 2.0, (c.name, c.sigma, c.sigma_check)
             n_checked += 1
     assert n_checked >= 10
@@ -78,7 +78,12 @@ def test_digitizing_error_agrees_between_the_two_estimators(curves):
         if c.residual_index.size < 50:
             continue
         rng_ = np.ptp(c.x if c.observable == "force_velocity" else c.y)
-        assert 0 < c.sigma < 0.01 * rng_, c.name
+        assert 0 < c.sigma_curve < 0.01 * rng_, c.name
+    # one SD per figure, the median of its curves'
+    for obs in ("velocity_time", "force_time", "force_velocity"):
+        fig = [c for c in curves.values() if c.observable == obs]
+        assert len({c.sigma for c in fig}) == 1
+        assert fig[0].sigma == pytest.approx(np.median([c.sigma_curve for c in fig]))
 
 
 # ---------------------------------------------------------------------------------
@@ -175,7 +180,7 @@ def test_table2_on_the_measured_curves_reproduces_the_papers_statements(curves):
 
     def feats(name):
         c = curves[name]
-        p = _simulate(spec, c.condition)
+        p = _simulate(spec, c.record_condition)
         assert p.ok
         return curve_features(c), curve_features(c, *model_curve(c, p), dense=True)
 

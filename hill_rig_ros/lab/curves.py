@@ -42,8 +42,9 @@ __all__ = ["LabCurve", "load_curves", "noise_difference", "noise_local_fit", "mo
            "curve_features", "FEATURE_UNITS", "CURVE_SIM_S"]
 
 #: Simulated record lengths (s) per observable: concentric covers the latency to lift-off
-#: plus the 160 ms shown; quick release the 1 s hold plus 0.3 s.
-CURVE_SIM_S = {"velocity_time": 0.6, "force_velocity": 1.3}
+#: (0.18 s at 1800 g with Table 2) plus the 160 ms shown; quick release the 1 s hold plus
+#: 0.25 s (the velocity maximum comes within 0.1 s). Isometric: up to the last fitted point.
+CURVE_SIM_S = {"velocity_time": 0.45, "force_velocity": 1.25}
 
 FEATURE_UNITS = {
     "peak_velocity_m_per_s": "m/s", "peak_time_s": "s", "oscillation_frequency_hz": "Hz",
@@ -133,6 +134,7 @@ class LabCurve:
     sigma: float                        # noise SD of y used for the residuals
     sigma_check: float                  # the second estimator (local quadratic fit)
     sigma_source: str
+    sigma_curve: float = float("nan")   # this curve's own estimate (noise_difference)
     meta: dict = field(default_factory=dict)
     transducer_compliance_m_per_N: float | None = None
     residual_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
@@ -142,8 +144,8 @@ class LabCurve:
     # --- what the simulator needs (data.LabTrial's interface) ------------------------
     @property
     def sim_duration_s(self) -> float:
-        if self.observable == "force_time":
-            return round(min(max(float(self.x.max()) + 0.01, self.stim_on_s + self.stim_duration_s + 0.01), 3.0), 3)
+        if self.observable == "force_time":   # up to the last fitted point (the relaxation is a feature only)
+            return round(min(float(self.x[self.residual_index].max()) + 0.01, 3.0), 3)
         return CURVE_SIM_S[self.observable]
 
     @property
@@ -175,9 +177,19 @@ class LabCurve:
                          round(self.sim_duration_s, 6), self.transducer_compliance_m_per_N)
 
     @property
+    def record_condition(self):
+        """``condition`` over the whole curve (the isometric relaxation included: features,
+        figures)."""
+        import dataclasses
+        c = self.condition
+        if self.observable == "force_time":
+            c = dataclasses.replace(c, duration_s=round(min(float(self.x.max()) + 0.01, 3.0), 3))
+        return c
+
+    @property
     def channel(self) -> str:
-        """Noise channel: each curve its own (digitizing error differs per curve)."""
-        return f"curve {self.name}"
+        """Noise channel: one per figure (observable), whose curves share the digitizing error."""
+        return f"curve {self.observable}"
 
     @property
     def noise_floor(self) -> float:
@@ -259,9 +271,23 @@ def load_curves(items, config=None) -> list[LabCurve]:
             name=c.name, observable=obs, mode=c.mode, load_kg=c.load_kg, length_m=float(c.mtc_length_m),
             stim_on_s=on, stim_duration_s=dur, stim_level=float(st["level"]),
             release_s=c.release_time_s if c.mode == "quick_release" else None,
-            x=x, y=y, sigma=float(sigma), sigma_check=float(s_fit), sigma_source=source,
+            x=x, y=y, sigma=float(sigma), sigma_check=float(s_fit), sigma_source=source, sigma_curve=float(s_diff),
             meta=dict(c.meta), residual_index=rows))
+    # one digitizing error per figure: its curves share the plot's scale and the digitizer
+    # (per-curve estimates scatter by 8x, mostly from the estimator's curvature and density
+    # bias on short or sparse curves); the median of the figure's per-curve estimates
+    for obs in OBSERVABLES_LAB:
+        est = [lc for lc in out if lc.observable == obs and lc.sigma_source.startswith("estimated")]
+        if est:
+            pooled = float(np.median([lc.sigma_curve for lc in est]))
+            for lc in est:
+                lc.sigma = pooled
+                lc.sigma_source = (f"estimated from the curves of its figure (median over {len(est)} curves "
+                                   f"of robust neighbour differences)")
     return out
+
+
+OBSERVABLES_LAB = ("velocity_time", "force_time", "force_velocity")
 
 
 # ---------------------------------------------------------------------------------
@@ -419,7 +445,8 @@ def curve_features(lc: LabCurve, x=None, y=None, *, dense: bool = False) -> dict
 
 def summarize_sigmas(curves: Sequence[LabCurve]) -> list[dict]:
     """Noise per curve by both estimators (for reports and the agreement test)."""
-    return [{"curve": c.name, "sigma": c.sigma, "sigma_check": c.sigma_check, "source": c.sigma_source,
+    return [{"curve": c.name, "sigma": c.sigma, "sigma_curve": c.sigma_curve, "sigma_check": c.sigma_check,
+             "source": c.sigma_source,
              "unit": "N" if c.observable == "force_time" else "m/s"} for c in curves]
 
 
@@ -463,7 +490,12 @@ def _held_out_errors(curves, pr, lr) -> dict[str, float | None]:
     return out
 
 
-def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | None = None, nuisance=None,
+#: "fast" effort on curves: 21 curves, 21 conditions (the paper's protocol trials are cheaper to
+#: fit: repeated conditions, exact encoder noise); about 2 minutes on 2 busy cores
+CURVES_FAST = dict(base_nfev=20, screen_nfev=5, refine_nfev=10, top=2, n_draws=2, loo_iter=1)
+
+
+def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | None = None, nuisance="off",
                    tolerance: float = 0.5, free: Sequence[str] | None = None, penalty: float | None = None,
                    json_path=None, progress=None) -> dict:
     """The model lab on the measured curves of a dataset (docs/measured-data.md).
@@ -477,6 +509,11 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
     held-out misfit; else ``unexplained``). The held-out gain is stated per curve: RMS error of
     the leave-one-out predictions of the base model and of the best candidate.
 
+    Nuisances are off by default: each curve is one trial of its condition, so the per-trial
+    F_max factor would be set by its prior alone; a transducer offset and a delay after the
+    recorded stimulation have nothing to act on (no raw transducer reading; concentric curves
+    are aligned at lift-off); ``nuisance=None`` fits the lab's default set anyway.
+
     Returns a dict in the spirit of RESULT.json (``hill-rig-lab-result/1`` keys where they
     apply, plus ``curves``); ``_specs`` holds the fitted base and best-candidate models.
     """
@@ -486,13 +523,15 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
     from ..model import load_config
     from . import api
     from .identify import FitProblem, fit, free_specs
+    if not hasattr(FitProblem, "raw_residual"):  # the lab before its observation interface
+        raise ImportError("the model lab's fit does not take observations (model_minus_data) yet")
     from .mechanisms import BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, base_spec, mechanism_names
     from .select import judge, loo_refit, rank, refine
     from .simulate import Predictor
     t0 = _time.perf_counter()
     opts = dict(api.THOROUGH)
     if effort == "fast":
-        opts.update(api.FAST)
+        opts.update(CURVES_FAST)
     elif isinstance(effort, dict):
         opts.update(effort)
     elif effort != "thorough":
