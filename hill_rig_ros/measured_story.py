@@ -66,9 +66,12 @@ def _say(msg: str) -> None:
 def find_digitized(path: str | os.PathLike | None = None) -> Path:
     """The digitized set: ``path``, else $HILL_RIG_MEASURED_DIR, else test/data/ of the
     source tree, of the checkout whose .venv runs this, or of the working directory."""
+    if path is not None:  # an explicit path is used or refused, never replaced
+        if (Path(path) / "concentric").is_dir():
+            return Path(path)
+        raise FileNotFoundError(f"{path}: the digitized measured set was not found there "
+                                f"(expected concentric/, isometric/, quickrelease/)")
     cands = []
-    if path is not None:
-        cands.append(Path(path))
     if os.environ.get("HILL_RIG_MEASURED_DIR"):
         cands.append(Path(os.environ["HILL_RIG_MEASURED_DIR"]))
     here = Path(__file__).resolve()
