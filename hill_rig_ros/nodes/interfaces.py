@@ -113,10 +113,12 @@ class Contract:
         return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
     # -- endpoint factories (rclpy) ------------------------------------------------------
-    def create_publisher(self, node, node_key: str, key: str, qos_overrides=None):
+    def create_publisher(self, node, node_key: str, key: str, qos_overrides=None, **kwargs):
+        """Publisher ``key`` of node ``node_key``; ``kwargs`` go to rclpy's
+        create_publisher (e.g. ``qos_overriding_options``)."""
         ep = self.endpoint(node_key, "publishers", key)
         return node.create_publisher(self.msg_type(ep["type"]), ep["topic"],
-                                     self.qos(ep["qos"], qos_overrides))
+                                     self.qos(ep["qos"], qos_overrides), **kwargs)
 
     def create_subscription(self, node, node_key: str, key: str, callback, qos_overrides=None,
                             **kwargs):

@@ -67,6 +67,14 @@ def run_main(prog: str, body: Callable[[Closer], int | None], *, args=None,
     except errors as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
+    except Exception:
+        if rclpy.ok():
+            raise
+        # Ctrl-C while rclpy calls were under way (e.g. during start-up): rclpy's signal
+        # handler shut the context down and the call failed; that is an interrupt
+        if on_interrupt is not None:
+            on_interrupt()
+        return interrupted_rc
     finally:
         closer.close_all()
         rclpy.try_shutdown()

@@ -1,0 +1,530 @@
+"""The rig as a device, without ROS: the state machine of a trial on 1 ms device ticks
+and the loop that paces it (Günther, Schmitt & Wank 2007, Sect. 2.1; issue 7).
+
+:class:`Device` owns the core (``model.Rig``, one 1 ms step per tick) and the
+instruments (``instruments.InstrumentSet``, scalar path), and runs in its own thread:
+pending start, tick offsets (``k_device`` vs the trial's ``k``), the plan's stimulation
+edges and release on their exact tick, the event timeline, phase tracking, the state
+JSON (format hill-rig-state/1) and the tick-lateness statistics. What it produces goes
+to an :class:`Outputs` object (the ROS node publishes it); commands arrive as method
+calls from any thread and take effect at the next tick. Nothing here imports rclpy.
+
+Clock: ``realtime_factor`` > 0 paces ticks against CLOCK_MONOTONIC with absolute
+deadlines (:func:`sleep_until_ns`); 0 runs as fast as possible, and with
+``pause_between_trials`` the device clock stands still while no trial runs.
+"""
+from __future__ import annotations
+
+import array
+import dataclasses
+import gc
+import json
+import math
+import os
+import sys
+import threading
+import time
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from .instruments import InstrumentSet
+from .model import Extensions, Mode, Rig
+from .protocol import noise_seed_for, plan_dict
+from .timing import SWITCH_INTERVAL_S, LatenessStats, sleep_until_ns
+
+__all__ = ["Device", "Outputs", "Setup"]
+
+STATE_EVERY = 100        # heartbeat of the state, device ticks
+MAX_EVENTS = 200
+
+
+# -- what the device needs from its host ------------------------------------------------
+
+class Outputs(Protocol):
+    """Where a :class:`Device` sends what it produces (the rig node publishes it). Every
+    method is called from the device thread with the device lock held, except
+    ``on_log``."""
+
+    def on_tick(self, k_device: int, reading, stim: float) -> None:
+        """The live readings of tick ``k_device`` (instrument reading, STIM applied)."""
+
+    def on_batch(self, rows: array.array, n_rows: int) -> None:
+        """``n_rows`` rows of the lossless sample record (row-major, columns as the
+        device's ``columns``); the device does not touch ``rows`` afterwards."""
+
+    def on_state(self, state: dict) -> None:
+        """The state JSON object changed (or its heartbeat is due)."""
+
+    def on_trial_end(self) -> None:
+        """A trial ended (done or aborted), after its last batch and state."""
+
+    def on_log(self, level: str, text: str) -> None:
+        """A message for the log (level: info, warning, error)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """The model set-up a device runs (typed snapshot of the node's model parameters)."""
+    mode: str
+    load_kg: float
+    length_m: float
+    variant: str
+    coulomb_friction_N: float
+    series_compliance_m_per_N: float
+    activation: str
+
+    KEYS = ("mode", "load_kg", "length_m", "variant", "coulomb_friction_N",
+            "series_compliance_m_per_N", "activation")
+
+    def build(self, config) -> Rig:
+        """The core Rig for this set-up (the core validates: ValueError otherwise)."""
+        ext = Extensions(coulomb_friction_N=self.coulomb_friction_N,
+                         series_compliance_m_per_N=self.series_compliance_m_per_N,
+                         activation=self.activation)
+        return Rig(config, self.mode,
+                   load_kg=None if self.mode == Mode.ISOMETRIC.value else self.load_kg,
+                   length_m=None if self.length_m == 0.0 else self.length_m,
+                   variant=self.variant, extensions=ext)
+
+
+_STATE_COLUMNS_GETTERS = ("q", "l_ce_m", "l_m_m", "v_m_m_per_s", "f_mtc_N", "height_m")
+
+
+class Device:
+    """One virtual rig on device ticks (see module docstring).
+
+    ``columns``: the sample record's columns (the contract's sample columns, plus the
+    true model states when ``publish_states``); ``phase_codes``: phase name -> code.
+    Commands (:meth:`start_trial`, :meth:`reset`, :meth:`trigger`, :meth:`set_stim`,
+    :meth:`replace_rig`) are thread-safe and act at the next tick."""
+
+    def __init__(self, config, setup: Setup, rig: Rig, outputs: Outputs, *, columns,
+                 phase_codes, seed: int = 0, realtime_factor: float = 1.0,
+                 publish_states: bool = False, batch_size: int = 50,
+                 pause_between_trials: bool = True, rt_priority: int = 0):
+        self.config = config
+        self.setup = setup
+        self.rig = rig
+        self.out = outputs
+        self.columns = tuple(columns)
+        self.phase_code = dict(phase_codes)
+        self.seed = int(seed)
+        self.realtime_factor = float(realtime_factor)
+        self.publish_states = bool(publish_states)
+        self.batch_size = int(batch_size)
+        self.pause_between_trials = bool(pause_between_trials)
+        self.rt_priority = int(rt_priority)
+        self.params_file = str(config.source)
+        self.instruments = InstrumentSet.from_parameters(config.instruments, rig.mode,
+                                                         noise_seed_for(self.seed, 0))
+        self.lock = threading.Condition(threading.RLock())
+        self.k_device = 0
+        self.stim = 0.0
+        self.trial = 0
+        self.status = "idle"
+        self.plan = None
+        self._next_plan = None
+        self._plan_stim = None
+        self._release_k = None
+        self._k0 = 0              # rig.k at trial start (0: start_trial resets)
+        self.k_device0 = None     # device tick of the current / last trial's sample 0
+        self.events: list[dict] = []
+        self.events_dropped = 0
+        self.noise_seed = None
+        self.pending_start = False
+        self._last_phase = rig.phase
+        self._last_lifted = rig.lifted_off
+        self._batch = array.array("d")
+        self._batch_rows = 0
+        self._stop = False
+        self.epoch_ns = 0
+        self.lateness = LatenessStats()
+        self.counters = dict.fromkeys(("ticks", "stim_rejected", "stim_clamped",
+                                       "commands_rejected", "params_rejected",
+                                       "samples_published", "batches_published",
+                                       "loop_errors"), 0)
+        self._wall_t0 = None
+        self._gc = {"collections": 0, "pause_max_s": 0.0, "t0": 0}
+        self._thread = threading.Thread(target=self._run, name="rig-device-loop", daemon=True)
+
+    # ------------------------------------------------------------------ commands --
+    @property
+    def busy(self) -> int | None:
+        """The trial number that runs or is about to start, else None."""
+        with self.lock:
+            if self.status == "running" or self.pending_start:
+                return self.trial + (1 if self.pending_start else 0)
+            return None
+
+    def count(self, key: str) -> None:
+        with self.lock:
+            self.counters[key] += 1
+
+    def set_stim(self, v: float, clamp: bool) -> str | None:
+        """Apply live STIM ``v`` from the next tick; returns the reason text when it was
+        rejected or clamped (counted), else None."""
+        with self.lock:
+            if not math.isfinite(v):
+                self.counters["stim_rejected"] += 1
+                return f"stimulation {v!r} rejected: not finite (kept {self.stim:g})"
+            note = None
+            if not 0.0 <= v <= 1.0:
+                if not clamp:
+                    self.counters["stim_rejected"] += 1
+                    return f"stimulation {v!r} rejected: out of [0, 1] (kept {self.stim:g})"
+                self.counters["stim_clamped"] += 1
+                c = min(max(v, 0.0), 1.0)
+                note = f"stimulation {v!r} out of [0, 1]: clamped to {c:g}"
+                v = c
+            if v != self.stim:
+                self._event("stim", level=v)
+            self.stim = float(v)
+            return note
+
+    def trigger(self, hold: bool) -> tuple[bool, str]:
+        """Hold (electromagnet on) or release the load; (success, message)."""
+        with self.lock:
+            rig = self.rig
+            try:
+                if hold:
+                    if rig.mode is Mode.ISOMETRIC:
+                        msg = "isometric mode: the MTC is always clamped"
+                    elif rig.held:
+                        msg = "already held"
+                    else:
+                        rig.hold()
+                        msg = f"held at height {rig.sample.height_m:.6f} m"
+                else:
+                    rig.release()
+                    msg = f"released at trial time {rig.t_s:.3f} s"
+                ok = True
+            except ValueError as exc:
+                ok, msg = False, str(exc)
+                self.counters["commands_rejected"] += 1
+            self._check_phase()
+            return ok, msg
+
+    def reset(self) -> str:
+        """Back to the start state; aborts a running trial. Returns the answer text."""
+        with self.lock:
+            aborted = self.status == "running" or self.pending_start
+            self.pending_start = False
+            if self.status == "running":
+                self._finish_trial("aborted")
+            elif self.status == "starting":
+                self.status = "idle"
+            self.rig.reset()
+            self._k0 = 0
+            self.stim = 0.0
+            self._last_phase, self._last_lifted = self.rig.phase, self.rig.lifted_off
+            self.publish_state()
+            return (("trial aborted; " if aborted else "") + "reset to the start state "
+                    f"({self.rig.mode.value}, l_m = {self.rig.length_m:.6f} m)")
+
+    def start_trial(self, plan) -> tuple[bool, str]:
+        """Run ``plan`` (a TrialPlan on the tick grid) from the next tick."""
+        with self.lock:
+            if self.status == "running" or self.pending_start:
+                ok = False
+                msg = (f"trial {self.trial + (1 if self.pending_start else 0)} "
+                       "is running; call ~/reset to abort it first")
+            elif plan.release_s is not None and self.rig.mode is not Mode.QUICK_RELEASE:
+                ok = False
+                msg = (f"plan.release_s = {plan.release_s:g} s: a timed release needs "
+                       f"quick_release mode, the rig is in {self.rig.mode.value} mode "
+                       "(set plan.release_s = -1)")
+            else:
+                self._next_plan = plan
+                self.pending_start = True
+                self.status = "starting"
+                ok = True
+                msg = f"trial {self.trial + 1} starts at the next tick: {plan.n_samples} samples"
+                self.lock.notify_all()
+            if not ok:
+                self.counters["commands_rejected"] += 1
+            return ok, msg
+
+    def replace_rig(self, setup: Setup, rig: Rig) -> None:
+        """Run ``rig`` (built from ``setup``) from the next tick; a trial ends as idle."""
+        with self.lock:
+            self.setup, self.rig = setup, rig
+            self.instruments = InstrumentSet.from_parameters(self.config.instruments,
+                                                             rig.mode, self.noise_seed)
+            self.stim = 0.0
+            self.status = "idle" if self.status == "running" else self.status
+            self._last_phase, self._last_lifted = rig.phase, rig.lifted_off
+            self.publish_state()
+
+    # ------------------------------------------------------------------ the loop --
+    def start(self) -> None:
+        if not self._thread.is_alive():
+            self._thread.start()
+
+    def stop(self) -> None:
+        with self.lock:
+            self._stop = True
+            self.lock.notify_all()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=5.0)
+
+    @property
+    def period_ns(self) -> int:
+        rtf = self.realtime_factor
+        return 0 if rtf == 0.0 else int(round(1_000_000 / rtf))
+
+    def _realtime_setup(self) -> None:
+        """Real time: SCHED_FIFO for this thread if asked, a short GIL switch interval,
+        and the collector kept out of the tick (see docs/ros-interface.md, timing)."""
+        prio = self.rt_priority
+        if prio > 0:
+            # a paced loop sleeps most of the time, so FIFO cannot starve the machine;
+            # needs CAP_SYS_NICE / root / an rtprio limit
+            try:
+                os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO,
+                                      os.sched_param(prio))
+                self.out.on_log("info", f"device loop runs SCHED_FIFO priority {prio}")
+            except (PermissionError, OSError, AttributeError) as exc:
+                self.out.on_log("warning", f"rt_priority {prio} not granted ({exc}); "
+                             "the device loop runs with normal scheduling")
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._gc["t0"] = time.perf_counter_ns()
+        else:
+            self._gc["collections"] += 1
+            d = (time.perf_counter_ns() - self._gc["t0"]) * 1e-9
+            if d > self._gc["pause_max_s"]:
+                self._gc["pause_max_s"] = d
+
+    def _run(self) -> None:
+        period_ns = self.period_ns
+        self.epoch_ns = (time.time_ns() // 1_000_000) * 1_000_000 if period_ns else 0
+        if period_ns:
+            self._realtime_setup()
+        # A full collection of the interpreter's ~2e5 objects (numba, numpy, rclpy) takes
+        # ~0.1 s; freezing them leaves the collector only what is allocated from now on.
+        gc.freeze()
+        lock = self.lock
+        stats = self.lateness
+        t0 = time.monotonic_ns()
+        self._wall_t0 = t0
+        n = 0  # paced ticks since t0
+        while True:
+            if period_ns:
+                deadline = t0 + n * period_ns
+                now = time.monotonic_ns()
+                if now < deadline:
+                    sleep_until_ns(deadline)
+                    now = time.monotonic_ns()
+                n += 1
+            with lock:
+                if period_ns:
+                    stats.add(now - deadline)
+                elif self.pause_between_trials:
+                    while self.status != "running" and not self.pending_start and not self._stop:
+                        w0 = time.monotonic_ns()
+                        lock.wait()
+                        self._wall_t0 += time.monotonic_ns() - w0  # pauses are not run time
+                if self._stop:
+                    break
+                try:
+                    self._tick()
+                except Exception as exc:  # never die: abort the trial, keep ticking
+                    if self._stop:
+                        break
+                    self.counters["loop_errors"] += 1
+                    self.out.on_log("error", f"device loop error at k_device {self.k_device}: "
+                                 f"{exc!r}; trial aborted, rig reset")
+                    if self.status == "running":
+                        self._finish_trial("aborted")
+                    self.rig.reset()
+                    self.k_device += 1
+            if not period_ns and (self.k_device & 63) == 0:
+                time.sleep(0)  # let the executor thread take the GIL (services, params)
+
+    def _tick(self) -> None:
+        """One device tick (under the lock): plan events at sample k, the readings of
+        sample k with the STIM applied from t_k, then the core advances 1 ms with it."""
+        rig = self.rig
+        K = self.k_device
+        if self.pending_start:
+            self._begin_trial()
+        running = self.status == "running"
+        k = rig.k - self._k0
+        if running:
+            plan_stim = self._plan_stim
+            if k < len(plan_stim) and (k == 0 or plan_stim[k] != plan_stim[k - 1]):
+                self.stim = float(plan_stim[k])  # plan edge: overrides live STIM until next
+            if k == self._release_k:
+                try:
+                    rig.release()
+                except ValueError as exc:  # e.g. released live before: nothing held
+                    self._event("release_refused", reason=str(exc))
+        self._check_phase()
+        s = rig.sample
+        stim = self.stim
+        r = self.instruments.read(s.height_m, s.f_mtc_N)
+        self.out.on_tick(K, r, stim)
+        if running:
+            nan = math.nan
+            self._batch.extend((K, self.trial, k, k / 1000.0, stim, r.encoder_counts,
+                                nan if r.force_N is None else r.force_N,
+                                nan if r.force_raw is None else r.force_raw,
+                                self.phase_code[s.phase.value], 1.0 if s.lifted_off else 0.0))
+            if self.publish_states:
+                self._batch.extend((s.q, s.l_ce_m, s.l_m_m, s.v_m_m_per_s, s.f_mtc_N, s.height_m))
+            self._batch_rows += 1
+            last = k == self.plan.n_samples - 1
+            if self._batch_rows >= self.batch_size or last:
+                self._flush_batch()
+            if last:
+                self._finish_trial("done")
+        if K % STATE_EVERY == 0:
+            self.publish_state()
+        rig.step(stim)
+        self.k_device = K + 1
+        self.counters["ticks"] += 1
+
+    def _begin_trial(self) -> None:
+        self.pending_start = False
+        plan = self._next_plan
+        self.rig.reset()
+        self._k0 = 0
+        self.k_device0 = self.k_device
+        self.trial += 1
+        self.plan = plan
+        self._plan_stim = plan.stim_array()
+        self._release_k = plan.release_tick if self.rig.mode is Mode.QUICK_RELEASE else None
+        self.noise_seed = noise_seed_for(self.seed, self.trial)
+        self.instruments.reseed(self.noise_seed)
+        self.stim = 0.0
+        self.events = []
+        self.events_dropped = 0
+        self.status = "running"
+        self._last_phase, self._last_lifted = self.rig.phase, self.rig.lifted_off
+        self._event("start")
+        self.publish_state()
+
+    def _finish_trial(self, status: str) -> None:
+        if self._batch_rows:
+            self._flush_batch()
+        self.status = status
+        self.stim = 0.0
+        self._event(status)
+        self.publish_state()
+        self.out.on_trial_end()
+
+    def _flush_batch(self) -> None:
+        self.out.on_batch(self._batch, self._batch_rows)
+        self.counters["samples_published"] += self._batch_rows
+        self.counters["batches_published"] += 1
+        self._batch = array.array("d")
+        self._batch_rows = 0
+
+    def _event(self, what: str, **info) -> None:
+        if self.status != "running" and what not in ("done", "aborted"):
+            return  # events are a trial's timeline
+        if len(self.events) >= MAX_EVENTS:
+            self.events_dropped += 1
+            return
+        self.events.append({"k": self.rig.k - self._k0, "event": what, **info})
+
+    def _check_phase(self) -> None:
+        rig = self.rig
+        ph, lifted = rig.phase, rig.lifted_off
+        if ph is not self._last_phase:
+            what = {"held": "hold",
+                    "free": "release" if self._last_phase.value == "held" else "free",
+                    "resting": "landing" if self._last_phase.value == "free" else "rest"
+                    }.get(ph.value, ph.value)
+            self._event(what, phase=ph.value)
+        if lifted and not self._last_lifted:
+            self._event("lift_off", lift_off_time_s=rig.lift_off_time_s)
+        changed = ph is not self._last_phase or lifted != self._last_lifted
+        self._last_phase, self._last_lifted = ph, lifted
+        if changed:
+            self.publish_state()
+
+    # ------------------------------------------------------------------- outputs --
+    def publish_state(self) -> None:
+        with self.lock:
+            self.out.on_state(self.state())
+
+    def state(self) -> dict:
+        """The state JSON object (format hill-rig-state/1)."""
+        with self.lock:
+            rig = self.rig
+            plan = self.plan
+            lift_k = next((e["k"] for e in self.events if e["event"] == "lift_off"), None)
+            return {
+                "format": "hill-rig-state/1",
+                "status": self.status,
+                "trial": self.trial,
+                "k": rig.k - self._k0,
+                "k_device": self.k_device,
+                "k_device0": self.k_device0,
+                "epoch_ns": self.epoch_ns,
+                "stamp_s": (self.epoch_ns + self.k_device * 1_000_000) * 1e-9,
+                "mode": rig.mode.value,
+                "load_kg": rig.load_kg,
+                "length_m": rig.length_m,
+                "variant": rig.variant.value,
+                "extensions": {
+                    "coulomb_friction_N": rig.extensions.coulomb_friction_N,
+                    "series_compliance_m_per_N": rig.extensions.series_compliance_m_per_N,
+                    "activation": rig.extensions.activation.value},
+                "phase": rig.phase.value,
+                "held": rig.held,
+                "lifted_off": rig.lifted_off,
+                "stim": self.stim,
+                "plan": None if plan is None else plan_dict(plan),
+                "release_time_s": rig.release_time_s,
+                "lift_off_time_s": rig.lift_off_time_s,
+                "lift_off_k": lift_k,
+                "events": list(self.events),
+                "events_dropped": self.events_dropped,
+                "realtime_factor": self.realtime_factor,
+                "columns": list(self.columns),
+                "config": {"params_file": self.params_file, "seed": self.seed,
+                           "noise_seed": self.noise_seed, "l_m0_m": self.config.rig.l_m0_m,
+                           "g_m_per_s2": self.config.rig.g_m_per_s2,
+                           "instruments": dataclasses.asdict(self.config.instruments)},
+            }
+
+    def diagnostics(self, window: bool = False, extra: Callable[[], dict] | None = None) -> dict:
+        """Loop statistics (the values of the /diagnostics status). ``window``: add the
+        lateness statistics since the previous call with window=True: ticks_window,
+        late_ticks_window, lateness_max_window_s and that window's histogram
+        lateness_hist_window_us (JSON {microseconds: ticks}, 1 us bins, the last bin
+        holds everything >= 20 ms), so a benchmark can leave out start-up. The lock is
+        held only to copy the counts."""
+        with self.lock:
+            snap = self.lateness.snapshot(window)
+            counters = dict(self.counters)
+            k_device, trial, status = self.k_device, self.trial, self.status
+            wall = (time.monotonic_ns() - self._wall_t0) * 1e-9 if self._wall_t0 else 0.0
+            gc_info = dict(self._gc)
+        lat = self.lateness.summarise(snap, window)
+        out = {k: lat.pop(k) for k in ("ticks_window", "late_ticks_window",
+                                       "lateness_max_window_s", "lateness_hist_window_us")
+               if k in lat}
+        out.update({
+            "ticks": counters["ticks"],
+            "k_device": k_device,
+            **lat,
+            "achieved_rate_hz": counters["ticks"] / wall if wall > 0 else math.nan,
+            "realtime_factor": self.realtime_factor,
+            **{k: counters[k] for k in ("stim_rejected", "stim_clamped", "commands_rejected",
+                                        "params_rejected", "samples_published",
+                                        "batches_published", "loop_errors")},
+            "gc_collections": gc_info["collections"],
+            "gc_pause_max_s": gc_info["pause_max_s"],
+            "trial": trial,
+            "status": status,
+        })
+        if extra is not None:
+            out.update(extra())
+        return out
