@@ -42,7 +42,7 @@ import yaml
 from ..nodes.interfaces import contract, resolve
 from .recording import _fsync_dir
 from .recording_schema import (_NAME_RE, COLUMN_UNITS, FORMAT, HIDDEN_KEYS,
-                               _check_counts_zeroed, _check_finite, _check_meta, _check_stim,
+                               _check_counts_zeroed, _check_meta, _check_rows, _check_stim,
                                _column_array)
 
 __all__ = ["BAG_FORMAT", "BAG_COLUMNS", "write_trial_bag", "read_trial_bag",
@@ -165,15 +165,7 @@ def _bag_columns(columns: Mapping[str, Any], where: str) -> tuple[dict, int]:
         cols[col] = _column_array(col, a, where)
     if cols["force_raw"] is not None and cols["force_N"] is None:
         raise ValueError(f"{where}: column 'force_raw' given without 'force_N'")
-    n = cols["time_s"].size
-    if n == 0:
-        raise ValueError(f"{where}: column 'time_s' is empty (a trial needs >= 1 sample)")
-    for col, a in cols.items():
-        if a is not None and a.size != n:
-            raise ValueError(f"{where}: column {col!r} has {a.size} rows, expected {n} "
-                             f"(the length of 'time_s')")
-        if a is not None and a.dtype.kind == "f":
-            _check_finite(col, a, where, allow_nan=col == "force_N")
+    n = _check_rows(cols, where)
     _check_stim(cols["stim"], where)
     _check_counts_zeroed(cols["encoder_counts"], where)
     return cols, n

@@ -33,7 +33,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..instruments.encoder import MODES
-from .recording import _atomic_write, _fsync_dir, read_trial
+from .recording import csv_json_pairs, json_bytes, read_trial, write_pair
 from .recording_schema import _NAME_RE, _load_json, _plain
 
 __all__ = ["CURVE_FORMAT", "OBSERVABLES", "ALIGNMENTS", "CURVE_COLUMN_UNITS", "Curve",
@@ -273,21 +273,8 @@ def write_curve(directory: str | os.PathLike, name: str, columns: Mapping[str, A
     m["n_rows"] = n
     m["columns"] = {c: CURVE_COLUMN_UNITS[c] for c in want}
     m["csv_sha256"] = hashlib.sha256(csv_bytes).hexdigest()
-    ordered = {k: m[k] for k in _HEAD_KEYS if k in m}
-    ordered.update({k: v for k, v in m.items() if k not in _HEAD_KEYS and k != "csv_sha256"})
-    ordered["csv_sha256"] = m["csv_sha256"]
-    json_bytes = (json.dumps(ordered, indent=2, allow_nan=False) + "\n").encode("utf-8")
-    d = Path(directory)
-    d.mkdir(parents=True, exist_ok=True)
-    csv_path, json_path = d / f"{name}.csv", d / f"{name}.json"
-    if json_path.exists():
-        if not overwrite:
-            raise FileExistsError(f"{json_path} exists (pass overwrite=True to replace the curve)")
-        json_path.unlink()
-        _fsync_dir(d)
-    _atomic_write(csv_path, csv_bytes)
-    _atomic_write(json_path, json_bytes)
-    return json_path
+    return write_pair(directory, name, csv_bytes, json_bytes(m, _HEAD_KEYS, ("csv_sha256",)),
+                      overwrite=overwrite, what="curve")
 
 
 # ---------------------------------------------------------------------------------
@@ -412,22 +399,8 @@ def read_curve(path_or_stem: str | os.PathLike) -> Curve:
 
 def _pairs(directory: Path) -> list[tuple[str, str | None]]:
     """(name, format) of every complete CSV+JSON pair; a CSV without JSON warns."""
-    csvs, jsons = set(), set()
-    for p in directory.iterdir():
-        if p.name.startswith(".") or not p.is_file():
-            continue
-        if p.name.endswith(".csv"):
-            csvs.add(p.name[:-4])
-        elif p.name.endswith(".json"):
-            jsons.add(p.name[:-5])
     out = []
-    for name in sorted(csvs | jsons):
-        if name not in jsons:
-            warnings.warn(f"{directory / (name + '.csv')}: CSV without its JSON (incomplete), skipped",
-                          stacklevel=3)
-            continue
-        if name not in csvs:
-            continue
+    for name in csv_json_pairs(directory, what="pair", stacklevel=3):
         try:
             doc = _load_json(directory / (name + ".json"))
         except ValueError as exc:

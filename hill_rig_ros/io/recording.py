@@ -43,7 +43,7 @@ from .recording_result import columns_from_result, meta_from_result
 # INTEGER_COLUMNS, NULLABLE_COLUMNS: public names of the format, kept importable from here
 from .recording_schema import (_HEAD_KEYS, _NAME_RE, _TAIL_KEYS, COLUMN_UNITS, FORMAT,
                                HIDDEN_KEYS, INTEGER_COLUMNS, NULLABLE_COLUMNS, REQUIRED_COLUMNS,
-                               STATE_COLUMNS, _check_counts_zeroed, _check_finite, _check_meta,
+                               STATE_COLUMNS, _check_counts_zeroed, _check_finite, _check_meta, _check_rows,
                                _check_stim, _check_time, _column_array, _format_column,
                                _load_json, _parse_column)
 
@@ -141,16 +141,7 @@ def write_trial(directory: str | os.PathLike, name: str, columns: Mapping[str, A
     for col in COLUMN_UNITS:  # file order
         if col in columns and (columns[col] is not None or col == "force_N"):
             cols[col] = None if columns[col] is None else _column_array(col, columns[col], where)
-    n = cols["time_s"].size
-    if n == 0:
-        raise ValueError(f"{where}: column 'time_s' is empty (a trial needs >= 1 sample)")
-    for col, a in cols.items():
-        if a is not None and a.size != n:
-            raise ValueError(f"{where}: column {col!r} has {a.size} rows, expected {n} "
-                             f"(the length of 'time_s')")
-    for col, a in cols.items():
-        if a is not None and a.dtype.kind == "f":
-            _check_finite(col, a, where, allow_nan=col in NULLABLE_COLUMNS)
+    n = _check_rows(cols, where)
 
     m = dict(meta) if isinstance(meta, Mapping) else meta
     if isinstance(m, dict):
@@ -185,23 +176,36 @@ def write_trial(directory: str | os.PathLike, name: str, columns: Mapping[str, A
     m["n_samples"] = n
     m["columns"] = unit_map
     m["csv_sha256"] = hashlib.sha256(csv_bytes).hexdigest()
-    ordered = {k: m[k] for k in _HEAD_KEYS if k in m}
-    ordered.update({k: v for k, v in m.items() if k not in _HEAD_KEYS and k not in _TAIL_KEYS})
-    ordered.update({k: m[k] for k in _TAIL_KEYS if k in m})
-    json_bytes = (json.dumps(ordered, indent=2, allow_nan=False) + "\n").encode("utf-8")
+    return write_pair(directory, name, csv_bytes, json_bytes(m, _HEAD_KEYS, _TAIL_KEYS),
+                      overwrite=overwrite)
 
+
+def json_bytes(meta: Mapping[str, Any], head: tuple, tail: tuple) -> bytes:
+    """The JSON file of a pair: keys in ``head`` first, then the others as given, then
+    those in ``tail``; indented, no NaN."""
+    ordered = {k: meta[k] for k in head if k in meta}
+    ordered.update({k: v for k, v in meta.items() if k not in head and k not in tail})
+    ordered.update({k: meta[k] for k in tail if k in meta})
+    return (json.dumps(ordered, indent=2, allow_nan=False) + "\n").encode("utf-8")
+
+
+def write_pair(directory: str | os.PathLike, name: str, csv_data: bytes, json_data: bytes, *,
+               overwrite: bool = False, what: str = "trial") -> Path:
+    """Write ``directory/name.csv`` then ``directory/name.json``, each atomically; returns
+    the JSON path. An existing pair is replaced only with ``overwrite`` (its JSON is
+    deleted first, so a crash never pairs the new CSV with the old JSON)."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     csv_path, json_path = d / f"{name}.csv", d / f"{name}.json"
     if json_path.exists():
         if not overwrite:
             raise FileExistsError(f"{json_path} exists (pass overwrite=True to replace "
-                                  f"the trial)")
-        # JSON first: from here on the old trial is incomplete, never mismatched
+                                  f"the {what})")
+        # JSON first: from here on the old pair is incomplete, never mismatched
         json_path.unlink()
         _fsync_dir(d)
-    _atomic_write(csv_path, csv_bytes)
-    _atomic_write(json_path, json_bytes)
+    _atomic_write(csv_path, csv_data)
+    _atomic_write(json_path, json_data)
     return json_path
 
 
@@ -411,6 +415,27 @@ def read_trial(path_or_stem: str | os.PathLike, *, include_simulation: bool = Fa
     return Trial(name=name, path=stem, meta=meta, columns=columns, hidden=tuple(hidden))
 
 
+def csv_json_pairs(directory: Path, *, what: str = "trial", stacklevel: int = 2) -> list[str]:
+    """Sorted names NAME of a directory's complete NAME.csv + NAME.json pairs.
+
+    Hidden files (and so the '.*.tmp' leftovers of an interrupted write) are ignored; a
+    CSV without its JSON is an incomplete ``what``: skipped with a warning (``stacklevel``
+    as seen by the caller); a lone JSON (manifest, results, ...) is no pair.
+    """
+    csvs, jsons = set(), set()
+    for p in directory.iterdir():
+        if p.name.startswith(".") or not p.is_file():
+            continue
+        if p.name.endswith(".csv"):
+            csvs.add(p.name[:-4])
+        elif p.name.endswith(".json"):
+            jsons.add(p.name[:-5])
+    for name in sorted(csvs - jsons):
+        warnings.warn(f"{directory / (name + '.csv')}: CSV without its JSON (an incomplete "
+                      f"{what}), skipped", stacklevel=stacklevel + 1)
+    return sorted(csvs & jsons)
+
+
 def read_dataset(directory: str | os.PathLike, *, include_simulation: bool = False,
                  include_states: bool = False, strict: bool = True) -> list[Trial]:
     """Read every complete trial (NAME.csv + NAME.json pair) of a dataset directory.
@@ -429,22 +454,8 @@ def read_dataset(directory: str | os.PathLike, *, include_simulation: bool = Fal
     d = Path(directory)
     if not d.is_dir():
         raise FileNotFoundError(f"dataset directory {d} not found")
-    csvs, jsons = set(), set()
-    for p in d.iterdir():
-        if p.name.startswith(".") or not p.is_file():
-            continue
-        if p.name.endswith(".csv"):
-            csvs.add(p.name[:-4])
-        elif p.name.endswith(".json"):
-            jsons.add(p.name[:-5])
     trials = []
-    for name in sorted(csvs | jsons):
-        if name not in jsons:
-            warnings.warn(f"{d / (name + '.csv')}: CSV without its JSON (an incomplete "
-                          f"trial), skipped", stacklevel=2)
-            continue
-        if name not in csvs:
-            continue  # a lone JSON (manifest, results, ...) is not a trial
+    for name in csv_json_pairs(d, stacklevel=3):
         json_path = d / (name + ".json")
         try:
             doc = _load_json(json_path)

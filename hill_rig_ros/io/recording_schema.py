@@ -215,6 +215,22 @@ def _check_finite(name: str, a: np.ndarray, where: str, *, allow_nan: bool) -> N
                          f"sample {k}")
 
 
+def _check_rows(cols: Mapping[str, np.ndarray | None], where: str) -> int:
+    """Rows of the columns to write (None = an empty nullable column): time_s has >= 1,
+    every column as many; float columns finite (NaN, no reading, in the nullable ones)."""
+    n = cols["time_s"].size
+    if n == 0:
+        raise ValueError(f"{where}: column 'time_s' is empty (a trial needs >= 1 sample)")
+    for col, a in cols.items():
+        if a is not None and a.size != n:
+            raise ValueError(f"{where}: column {col!r} has {a.size} rows, expected {n} "
+                             f"(the length of 'time_s')")
+    for col, a in cols.items():
+        if a is not None and a.dtype.kind == "f":
+            _check_finite(col, a, where, allow_nan=col in NULLABLE_COLUMNS)
+    return n
+
+
 
 # ---------------------------------------------------------------------------------
 # CSV cells <-> columns
