@@ -50,6 +50,7 @@ PAPER_MODELS = {
 #: discrepancy is not stated (absolute, in the unit; or relative where marked)
 _STATE = {
     "velocity_time": [("peak_velocity_m_per_s", "m/s", 0.05, True), ("peak_time_s", "s", 0.004, False),
+                      ("late_velocity_m_per_s", "m/s", 0.1, True),
                       ("oscillation_frequency_hz", "Hz", 1.5, False), ("damping_ratio", "1", 0.05, False)],
     "force_velocity": [("start_force_N", "N", 0.5, False), ("peak_velocity_m_per_s", "m/s", 0.05, True),
                        ("force_at_peak_velocity_N", "N", 0.5, False)],

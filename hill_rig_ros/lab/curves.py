@@ -16,18 +16,21 @@ So each curve is compared with the model's *same observable*:
   F_i (its path from the release to its velocity maximum, force made monotone; above the
   model's start force its velocity is 0, below its force at the maximum its maximum).
 
-Residuals are divided by the curve's noise SD: the known SD of its error model, or,
-for ``"estimate"``, the digitizing error estimated from the curve itself
+Residuals are divided by the noise SD: the known SD of the error model, or, for
+``"estimate"``, the digitizing error estimated from the curves themselves
 (``noise_difference``: Gasser-Sroka-Jennen pseudo-residuals of neighbouring points,
-robust; ``noise_local_fit`` is the second, independent estimator: the cross-validated
-residual of a local quadratic fit, used as a check). Features follow the paper wherever they apply: peak
-velocity and its time, eigenoscillation frequency and damping (concentric); start force,
-peak velocity and the force there (quick release); passive force, plateau, peak, rise
-and fall times (isometric).
+robust), one SD per figure (the median of its curves' estimates: one plot scale, one
+digitizer); ``noise_local_fit``, the cross-validated residual of a local quadratic fit,
+is the second, independent estimator, kept per curve as a check. Features follow the
+paper wherever they apply: peak velocity and its time, the mean velocity 100-160 ms after
+lift-off, eigenoscillation frequency and damping (concentric); start force, peak velocity
+and the force there (quick release); passive force, plateau, peak, rise and fall times
+(isometric).
 
-``LabCurve`` quacks like a ``data.LabTrial`` where the simulator and the fit need it
-(mode, load, length, stimulation, release, duration, group, ``residual_index``) and adds
-``residual(prediction)``: the observation group's residuals given a simulation.
+``LabCurve`` is an observation of the lab's fit (docs/model-lab.md): ``condition`` (what
+to simulate), ``group`` (leave-one-out: one load, or one isometric length), ``channel``
+(one per figure), ``sigma``, ``residual_index`` and ``model_minus_data(prediction)``.
+``analyze_curves`` runs the lab's fit, ranking and verdict on a curve dataset.
 """
 from __future__ import annotations
 
@@ -47,7 +50,8 @@ __all__ = ["LabCurve", "load_curves", "noise_difference", "noise_local_fit", "mo
 CURVE_SIM_S = {"velocity_time": 0.45, "force_velocity": 1.25}
 
 FEATURE_UNITS = {
-    "peak_velocity_m_per_s": "m/s", "peak_time_s": "s", "oscillation_frequency_hz": "Hz",
+    "peak_velocity_m_per_s": "m/s", "peak_time_s": "s", "late_velocity_m_per_s": "m/s",
+    "oscillation_frequency_hz": "Hz",
     "damping_ratio": "1", "start_force_N": "N", "force_at_peak_velocity_N": "N",
     "passive_force_N": "N", "plateau_force_N": "N", "peak_force_N": "N", "rise_time_s": "s",
     "fall_time_s": "s",
@@ -390,6 +394,9 @@ def curve_features(lc: LabCurve, x=None, y=None, *, dense: bool = False) -> dict
         k = int(np.argmax(vg))
         out["peak_velocity_m_per_s"] = float(vg[k])
         out["peak_time_s"] = float(tg[k])
+        # Sect. 3.1.2: "too low velocities in the model at greater shortening of the CE (t > 100 ms)"
+        late = (tg >= 0.1) & (tg <= 0.16)
+        out["late_velocity_m_per_s"] = float(np.mean(vg[late])) if late.sum() >= 5 and tg[-1] >= 0.15 else nan
         out["oscillation_frequency_hz"] = nan
         out["damping_ratio"] = nan
         w = float(tg[-1] - tg[k])
