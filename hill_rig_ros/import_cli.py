@@ -1,6 +1,6 @@
 """`hill-rig import`: measured data into a dataset (docs/recording-format.md, part III).
 
-  hill-rig import SOURCE... --out DATASET_DIR --from guenther2007-digitized|columns
+  hill-rig import SOURCE... --out DATASET_DIR --from guenther2007-digitized|columns|rosbag2
                   [--map NAME=COLUMN[:UNIT[:SCALE]] ...] [--mode MODE] [--load-kg X]
                   [--length-m L] [--release-s T] [--stim-level S] [--sidecar FILE] [--overwrite]
 """

@@ -376,3 +376,20 @@ def test_bag_module_imports_no_ros():
                          env=dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent)))
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_hill_rig_import_from_rosbag2_gives_back_the_csv_pairs(dataset, tmp_path):
+    from hill_rig_ros.io import read_dataset
+    from hill_rig_ros.io.importer import ImportFailure, import_dataset
+    paths, bags = dataset
+    bag_dir = next(iter(bags.values())).parent        # DATASET/bags/ with the three bags
+    rep = import_dataset([bag_dir], tmp_path / "ds", source_format="rosbag2")
+    assert sorted(i["name"] for i in rep.items) == sorted(Path(p).stem for p in paths.values())
+    for p in paths.values():
+        p = Path(p)
+        for suffix in (".csv", ".json"):  # the very files the bags were made from
+            assert (tmp_path / "ds" / (p.stem + suffix)).read_bytes() == \
+                p.with_suffix(suffix).read_bytes()
+    assert len(read_dataset(tmp_path / "ds")) == 3
+    with pytest.raises(ImportFailure, match="no rosbag2 folder"):
+        import_dataset([tmp_path / "ds"], tmp_path / "ds2", source_format="rosbag2")

@@ -9,6 +9,8 @@ written; on any error nothing is left behind (docs/recording-format.md, part III
   Wank (2007), Figs. 5, 6, 7 (``*.dat`` files of ``31_concentric…``, ``33_isometric…``,
   ``34_quickrelease…``) -> ``hill-rig-curve/1`` curves, with the experimental conditions
   the paper's text gives and every assumption written into the curve's metadata.
+- ``rosbag2``: trial bags written by ``hill_rig_ros.io.bag`` (a bag folder or a directory
+  of them) -> the same ``hill-rig-trial/1`` pairs they were made from.
 - ``columns``: a user's recording, CSV / TSV / semicolon- or space-separated text with
   a header row -> ``hill-rig-trial/1``: a column map (``time``; ``position`` or encoder
   ``counts``; ``force``; ``stim``) with units and scale factors (a negative scale flips a
@@ -42,7 +44,7 @@ __all__ = ["SOURCE_FORMATS", "MAP_NAMES", "UNITS", "RATE_HZ", "ImportFailure", "
            "parse_map", "import_dataset", "read_sidecar", "recording_to_trial",
            "digitized_to_curves", "L_M0_M"]
 
-SOURCE_FORMATS = ("guenther2007-digitized", "columns")
+SOURCE_FORMATS = ("guenther2007-digitized", "columns", "rosbag2")
 #: The rig's sample rate: imported recordings are resampled to it.
 RATE_HZ = 1000.0
 #: l_m,0 of the paper (Sect. 3.1: "we finally used l_m,0 = 0.0615 m ~ l_0").
@@ -811,6 +813,29 @@ def import_dataset(sources: Sequence[str | os.PathLike], out: str | os.PathLike,
                 write_curve(tmp, name, cols, meta)
                 items.append({"name": name, "format": CURVE_FORMAT, "source": str(f),
                               "what": f"{meta['observable']} {meta['mode']} ({len(next(iter(cols.values())))} points)"})
+        elif source_format == "rosbag2":
+            # trial bags of hill_rig_ros.io.bag (docs/recording-format.md §8): a bag
+            # folder, or a directory of them (e.g. DATASET/bags/), back to CSV pairs
+            from .bag import read_trial_bag
+            for s in sources:
+                p = Path(s)
+                if (p / "metadata.yaml").is_file():
+                    bags = [p]
+                elif p.is_dir():
+                    bags = sorted(b for b in p.iterdir() if (b / "metadata.yaml").is_file())
+                else:
+                    bags = []
+                if not bags:
+                    raise ImportFailure(f"{p}: no rosbag2 folder (a directory with metadata.yaml)")
+                for b in bags:
+                    try:
+                        cols, meta = read_trial_bag(b, include_simulation=True)
+                    except ValueError as exc:
+                        raise ImportFailure(str(exc)) from None
+                    claim(b.name, b)
+                    write_trial(tmp, b.name, cols, meta)
+                    items.append({"name": b.name, "format": TRIAL_FORMAT, "source": str(b),
+                                  "what": f"{meta['mode']} ({meta['n_samples']} samples, rosbag2)"})
         else:
             common = read_sidecar(sidecar) if sidecar is not None else {}
             for s in sources:
