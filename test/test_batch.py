@@ -1,0 +1,134 @@
+"""Many datasets on Dask distributed: hill_rig_ros/lab/batch.py (issue 10, section 4).
+
+Reference: the lab run on each dataset by itself, in this process, with its simulations
+in-process (``workers=0``). The batch runs the same datasets as tasks of a Dask
+LocalCluster whose worker processes start the lab's own simulation processes (the real
+configuration). Required: every RESULT.json equal to the single run's, up to the timing
+block. Four small datasets (a 3-trial protocol, different hidden mechanisms and seeds)
+and a minimal optimiser budget keep it to about a minute on 2 loaded cores.
+"""
+import argparse
+import json
+import os
+
+import pytest
+
+pytest.importorskip("distributed")
+
+from hill_rig_ros.lab import batch as B  # noqa: E402
+from hill_rig_ros.lab.api import analyze  # noqa: E402
+from hill_rig_ros.lab.dataset import ProtocolTrial, make_dataset  # noqa: E402
+from hill_rig_ros.model import Mode, TrialPlan  # noqa: E402
+
+EFFORT = dict(base_nfev=2, screen_nfev=1, refine_nfev=1, top=1, n_draws=1)
+HIDDEN = [("none", 1), ("serial_damping_force_dependent", 2), ("parallel_damping", 3), ("none", 4)]
+
+
+def _protocol():
+    return [ProtocolTrial(Mode.ISOMETRIC, None, 1.0, TrialPlan(0.05, 0.3, None, 0.4)),
+            ProtocolTrial(Mode.CONCENTRIC, 0.1, None, TrialPlan(0.0, 1.0, None, 0.3)),
+            ProtocolTrial(Mode.CONCENTRIC, 1.0, None, TrialPlan(0.0, 1.0, None, 0.3))]
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    root = tmp_path_factory.mktemp("batch")
+    out = []
+    for i, (mech, seed) in enumerate(HIDDEN):
+        d = root / f"ds{i}_{mech}"
+        make_dataset(d, None if mech == "none" else mech, None, protocol=_protocol(), seed=seed)
+        out.append(str(d))
+    return out
+
+
+def _without_timing(path):
+    doc = json.loads(open(path).read())
+    doc.pop("timing")
+    return doc
+
+
+def test_batch_of_four_on_a_local_dask_cluster_gives_each_single_run_result(datasets, tmp_path):
+    singles = {}
+    for d in datasets:
+        p = tmp_path / "single" / os.path.basename(d) / "RESULT.json"
+        analyze(d, effort=EFFORT, workers=0, json_path=p)
+        singles[d] = p
+    out = tmp_path / "batch"
+    lines = []
+    rows = B.analyze_many(datasets, out, engine="dask", n_workers=2, lab_workers=1,
+                          log=lines.append, effort=EFFORT)
+    assert [r["dataset"] for r in rows] == datasets
+    assert not [r for r in rows if r["error"]], rows
+    for d, r in zip(datasets, rows):
+        got = out / os.path.basename(d) / "RESULT.json"
+        assert r["result"] == str(got)
+        assert _without_timing(got) == _without_timing(singles[d]), d
+        assert r["cause"] == json.loads(got.read_text())["cause"]
+    # the tasks ran in Dask worker processes, not here, and the lab started its own
+    # simulation processes inside them (lab_workers=1 would fail in a daemonic worker)
+    assert all(r["worker"].rsplit(":", 1)[1] != str(os.getpid()) for r in rows)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["format"] == "hill-rig-batch/1" and summary["engine"] == "dask"
+    assert summary["lab_workers"] == 1 and [r["dataset"] for r in summary["datasets"]] == datasets
+    assert any("2 worker(s)" in ln for ln in lines)
+    table = B.format_table(rows).splitlines()
+    assert table[0].split() == ["dataset", "trials", "cause", "margin", "seconds", "result"]
+    assert len(table) == 2 + len(datasets)
+
+
+def test_a_failing_dataset_is_reported_and_the_others_still_run(datasets, tmp_path):
+    bad = tmp_path / "empty_dataset"
+    bad.mkdir()
+    rows = B.analyze_many([str(bad), datasets[0]], tmp_path / "out", engine="local",
+                          lab_workers=0, effort=EFFORT)
+    assert rows[0]["error"] and rows[0]["cause"] is None
+    assert rows[1]["error"] is None and (tmp_path / "out" / os.path.basename(datasets[0]) / "RESULT.json").is_file()
+    assert not (tmp_path / "out" / "empty_dataset" / "RESULT.json").exists()
+    assert "FAILED" in B.format_table(rows)
+
+
+def test_bad_batch_requests_are_refused_before_anything_runs(datasets, tmp_path):
+    with pytest.raises(ValueError, match="engine = 'ray'; allowed: local, dask"):
+        B.Engine("ray")
+    with pytest.raises(ValueError, match="--address needs --engine dask"):
+        B.Engine("local", address="tcp://127.0.0.1:8786")
+    with pytest.raises(FileNotFoundError, match="no_such_dir"):
+        B.analyze_many([datasets[0], str(tmp_path / "no_such_dir")], tmp_path / "o")
+    twin = tmp_path / "x" / os.path.basename(datasets[0])
+    twin.mkdir(parents=True)
+    with pytest.raises(ValueError, match="the same name"):
+        B.analyze_many([datasets[0], str(twin)], tmp_path / "o")
+    with pytest.raises(ValueError, match="set per dataset"):
+        B.analyze_many(datasets, tmp_path / "o", json_path="R.json")
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_daemonic_or_mismatched_workers_are_refused():
+    import hill_rig_ros
+    eng = B.Engine("dask", address="tcp://127.0.0.1:1")   # never started: only the checks
+    eng.workers = {"tcp://w1": {"version": hill_rig_ros.__version__, "daemon": True, "cpus": 2,
+                                "host": "h1"}}
+    with pytest.raises(RuntimeError, match="DASK_DISTRIBUTED__WORKER__DAEMON=False"):
+        eng._check_workers()
+    eng.lab_workers = 0  # simulating inside the task needs no child processes
+    eng._check_workers()
+    eng.workers["tcp://w1"]["version"] = "0.0.0-other"
+    with pytest.raises(RuntimeError, match="same version on every worker"):
+        eng._check_workers()
+
+
+def test_cli_options_of_the_batch():
+    p = argparse.ArgumentParser()
+    p.add_argument("dataset", nargs="+")
+    p.add_argument("--json")
+    p.add_argument("--report")
+    p.add_argument("--workers", type=int)
+    p.add_argument("--quiet", action="store_true")
+    B.add_arguments(p)
+    a = p.parse_args(["d1", "d2", "--out", "o", "--engine", "dask", "--address", "tcp://h:8786"])
+    assert B.is_batch(a) and a.engine == "dask" and a.address == "tcp://h:8786"
+    assert not B.is_batch(p.parse_args(["d1"]))
+    with pytest.raises(ValueError, match="need --out"):
+        B.run_cli(p.parse_args(["d1", "d2"]), {})
+    with pytest.raises(ValueError, match="use --reports"):
+        B.run_cli(p.parse_args(["d1", "d2", "--out", "o", "--report", "r"]), {})
