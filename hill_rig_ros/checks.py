@@ -66,11 +66,12 @@ def check_number(name: str, value: Any, *, unit: str = "1", lo: float | None = N
     or object; ``note`` an explanation appended to the allowed range. Bools and strings
     are not numbers; ``integer`` takes int and numpy integers only.
     """
-    if not is_real(value):
+    t = type(value)
+    if not (t is float or t is int or is_real(value)):  # exact types first: the 1 kHz path
         problem = "is not a number"
-    elif integer and not isinstance(value, numbers.Integral):
+    elif integer and not (t is int or isinstance(value, numbers.Integral)):
         problem = "is not an integer"
-    elif not math.isfinite(float(value)):
+    elif not math.isfinite(value):
         problem = "is not finite"
     else:
         v = int(value) if integer else float(value)
