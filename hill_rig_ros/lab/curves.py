@@ -571,6 +571,10 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
             best_c.stage = "refined"
         held_base = _held_out_errors(curves, pr, base_c.loo)
         held_best = _held_out_errors(curves, pr, best_c.loo) if best_c else {}
+        # every candidate with real leave-one-out refits (the paper's mechanism among them when
+        # it was refined): held-out RMS per figure
+        held_by_candidate = {name: _held_out_errors(curves, pr, c.loo) for name, c in rk.candidates.items()
+                             if c.loo is not None and getattr(c.loo, "refit", False)}
         base_fit = base_c.fine or base
         n_sims = pr.n_simulations
     ranking = [{"cause": name, "score": api._num(c.score), "stage": c.stage, "n_parameters": c.n_params,
@@ -588,16 +592,22 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
                              "held_out_rmse_base": b, "held_out_rmse_best": e,
                              "gain": (b / e) if b and e else None}
     findings = []
-    for obs, word in (("velocity_time", "concentric velocity"), ("force_velocity", "quick-release velocity at force"),
-                      ("force_time", "isometric force")):
-        rows = [per_curve[c.name] for c in curves if c.observable == obs]
-        bs = [r["held_out_rmse_base"] for r in rows if r["held_out_rmse_base"] is not None]
-        es = [r["held_out_rmse_best"] for r in rows if r["held_out_rmse_best"] is not None]
-        if bs and es:
-            scale, unit = (1.0, "N") if obs == "force_time" else (1e3, "mm/s")
-            findings.append(f"held out, {word}: RMS error {scale * float(np.sqrt(np.mean(np.square(bs)))):.3g} {unit} "
-                            f"(fitted standard Hill model) -> {scale * float(np.sqrt(np.mean(np.square(es)))):.3g} "
-                            f"{unit} (+ {best})")
+    held_rms = {}
+    for name, errs in held_by_candidate.items():
+        held_rms[name] = {}
+        for obs in OBSERVABLES_LAB:
+            v = [errs[c.name] for c in curves if c.observable == obs and errs.get(c.name) is not None]
+            held_rms[name][obs] = float(np.sqrt(np.mean(np.square(v)))) if v else None
+    words = {"velocity_time": ("concentric velocity", 1e3, "mm/s"),
+             "force_velocity": ("quick-release velocity at force", 1e3, "mm/s"),
+             "force_time": ("isometric force", 1.0, "N")}
+    for obs in OBSERVABLES_LAB:
+        word, scale, unit = words[obs]
+        parts = [f"{scale * v[obs]:.3g} {unit} ({'standard Hill model' if n == NONE else n})"
+                 for n, v in held_rms.items() if v.get(obs) is not None]
+        if parts:
+            findings.append(f"held-out RMS error, {word} (each group predicted from the others' fit): "
+                            + ", ".join(parts))
     result = {
         "format": api.RESULT_FORMAT, "dataset": str(dataset_dir), "parameter_file": str(config.source),
         "n_trials": 0, "n_curves": len(curves),
@@ -610,6 +620,7 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
         "goodness_of_fit": api._clean(vd.goodness) if hasattr(api, "_clean") else None,
         "findings": findings, "notes": rk.notes + vd.notes,
         "curves": per_curve,
+        "held_out_rms_by_figure": held_rms,
         "base_fit": {"cost_per_sample": api._num(base_fit.cost_per_sample),
                      "parameters": {n: e.as_dict() for n, e in base_fit.estimates.items()}},
         "best_fit": (None if best_c is None else
