@@ -215,23 +215,25 @@ def _figure(path: Path, curves, models: dict, observable: str, title: str, label
     return path
 
 
-def figures(out_dir: Path, curves, models: dict, labels: dict) -> list[Path]:
+def figures(out_dir: Path, curves, models: dict, labels: dict, fig11: bool = True) -> list[Path]:
     """Figs. 5, 6, 7 and 11-like overlays (PNG)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     main = {k: v for k, v in models.items() if k in ("table2_fdsd", "base_fit", "extended_fit")}
-    paths = [
-        _figure(out_dir / "fig6_concentric_velocity.png", curves, main, "velocity_time",
-                "Concentric (Fig. 6): velocity since lift-off, measured vs models", labels),
-        _figure(out_dir / "fig5_quick_release.png", curves, main, "force_velocity",
-                "Quick release (Fig. 5): force along the velocity path", labels),
-        _figure(out_dir / "fig7_isometric_force.png", curves, main, "force_time",
-                "Isometric (Fig. 7): force vs time, stimulation 0.1 s to ~1.1 s", labels),
-    ]
+    sel = list(curves)
+    paths = []
+    for name, obs, title in (("fig6_concentric_velocity.png", "velocity_time",
+                              "Concentric (Fig. 6): velocity since lift-off, measured vs models"),
+                             ("fig5_quick_release.png", "force_velocity",
+                              "Quick release (Fig. 5): force along the velocity path"),
+                             ("fig7_isometric_force.png", "force_time",
+                              "Isometric (Fig. 7): force vs time, stimulation 0.1 s to ~1.1 s")):
+        if any(c.observable == obs for c in sel):
+            paths.append(_figure(out_dir / name, sel, main, obs, title, labels))
     c100 = [c for c in curves if c.name == "c0100g_concentric"]
-    if c100:
-        fig11 = {k: v for k, v in models.items() if k != "table2_fdsd"}
-        fig11 = {"table2_fdsd": models["table2_fdsd"], **fig11}
-        paths.append(_figure(out_dir / "fig11_damping_variants_100g.png", c100, fig11, "velocity_time",
+    if c100 and fig11 and "table2_fdsd" in models:
+        variants = {"table2_fdsd": models["table2_fdsd"],
+                    **{k: v for k, v in models.items() if k != "table2_fdsd"}}
+        paths.append(_figure(out_dir / "fig11_damping_variants_100g.png", c100, variants, "velocity_time",
                              "Fig. 11: 100 g with the damping variants", labels))
     return paths
 

@@ -499,12 +499,12 @@ def _held_out_errors(curves, pr, lr) -> dict[str, float | None]:
 
 #: "fast" effort on curves: 21 curves, 21 conditions (the paper's protocol trials are cheaper to
 #: fit: repeated conditions, exact encoder noise); about 2 minutes on 2 busy cores
-CURVES_FAST = dict(base_nfev=20, screen_nfev=5, refine_nfev=10, top=2, n_draws=2, loo_iter=1)
+CURVES_FAST = dict(base_nfev=16, screen_nfev=4, refine_nfev=8, top=2, n_draws=2, loo_iter=1)
 
 
 def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | None = None, nuisance="off",
                    tolerance: float = 0.5, free: Sequence[str] | None = None, penalty: float | None = None,
-                   json_path=None, progress=None) -> dict:
+                   json_path=None, report_dir=None, progress=None) -> dict:
     """The model lab on the measured curves of a dataset (docs/measured-data.md).
 
     Every curve is an observation of the lab's fit (``LabCurve``: its condition, its own
@@ -547,6 +547,13 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
     curves = dataset_curves(dataset_dir)
     if not curves:
         raise ValueError(f"dataset {dataset_dir}: no measured curves (hill-rig-curve/1) found")
+    # a mixed dataset: its trials are observations of the same fit (groups by load/length merge)
+    from ..io import read_dataset
+    trials = []
+    if read_dataset(dataset_dir):
+        from .data import load_dataset
+        trials = load_dataset(dataset_dir)
+    observations = list(curves) + list(trials)
     free_names = list(DEFAULT_FREE if free is None else free)
     for n in free_names:
         if n not in BASE_PARAMETERS:
@@ -555,9 +562,9 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
     base_free = free_specs(free_names) + [p for p in nopts.free_specs(config) if p.name not in free_names]
     file_spec = base_spec(config)
     say = progress if callable(progress) else (lambda m: None)
-    with Predictor(curves, workers=workers) as pr:
+    with Predictor(observations, workers=workers) as pr:
         prob = FitProblem(pr, file_spec, base_free, label="base fit (curves)", nuisance=nopts)
-        say(f"lab on curves: {len(curves)} curves, {len(base_free)} parameters")
+        say(f"lab on curves: {len(curves)} curves, {len(trials)} trials, {len(base_free)} parameters")
         base = fit(prob, max_nfev=opts["base_nfev"])
         rk = rank(pr, base, file_spec, base_free, top=opts["top"], screen_nfev=opts["screen_nfev"],
                   refine_nfev=opts["refine_nfev"], penalty=penalty, loo_iter=opts["loo_iter"])
@@ -610,7 +617,7 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
                             + ", ".join(parts))
     result = {
         "format": api.RESULT_FORMAT, "dataset": str(dataset_dir), "parameter_file": str(config.source),
-        "n_trials": 0, "n_curves": len(curves),
+        "n_trials": len(trials), "n_curves": len(curves),
         "cause": vd.cause, "unexplained": vd.cause == "unexplained", "best_candidate": vd.best_candidate,
         "explained_fraction": api._num(vd.explained_fraction),
         "explained_fraction_in_sample": api._num(vd.explained_fraction_in_sample),
@@ -637,4 +644,33 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
         tmp.write_text(_json.dumps(result, indent=2) + "\n")
         os.replace(tmp, p)
     result["_specs"] = {"base_fit": base_fit.spec, "extended_fit": best_c.fine.spec if best_c else None}
+    if report_dir is not None:
+        _curve_report(report_dir, result, curves)
     return result
+
+
+def _curve_report(report_dir, result: dict, curves) -> None:
+    """report.md and Fig. 5/6/7-like overlays: measured curves, fitted base, best candidate."""
+    from pathlib import Path as _Path
+    from ..measured_story import evaluate, figures
+    d = _Path(report_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    models, labels = {}, {}
+    for key, label in (("base_fit", "fitted standard Hill model"),
+                       ("extended_fit", f"fitted + {result.get('best_candidate')}")):
+        spec = result["_specs"].get(key)
+        if spec is not None:
+            models[key], labels[key] = evaluate(curves, spec), label
+    paths = figures(d, curves, models, labels, fig11=False)
+    lines = [f"# Model lab on {result['n_curves']} measured curves ({result['n_trials']} trials)", "",
+             f"verdict: **{result['cause']}** (best candidate {result['best_candidate']}, explained fraction "
+             f"{result['explained_fraction']})", ""]
+    lines += [f"- {x}" for x in result["findings"]] + [""] + [f"- note: {x}" for x in result["notes"]]
+    lines += ["", "| curve | noise SD | held-out RMS, standard Hill | held-out RMS, best candidate | unit |",
+              "|---|---|---|---|---|"]
+    for n, c in result["curves"].items():
+        f = lambda v: "n/a" if v is None else f"{v:.3g}"   # noqa: E731
+        lines.append(f"| {n} | {f(c['noise_sd'])} | {f(c['held_out_rmse_base'])} | {f(c['held_out_rmse_best'])} "
+                     f"| {c['unit']} |")
+    lines += [""] + [f"![{p.stem}]({p.name})" for p in paths]
+    (d / "report.md").write_text("\n".join(lines) + "\n")
