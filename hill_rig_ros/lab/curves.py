@@ -504,7 +504,8 @@ CURVES_FAST = dict(base_nfev=16, screen_nfev=4, refine_nfev=8, top=2, n_draws=2,
 
 def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | None = None, nuisance="off",
                    tolerance: float = 0.5, free: Sequence[str] | None = None, penalty: float | None = None,
-                   json_path=None, report_dir=None, progress=None) -> dict:
+                   json_path=None, report_dir=None, progress=None, windows=None, noise_from_data: bool = True,
+                   keep: bool = False) -> dict:
     """The model lab on the measured curves of a dataset (docs/measured-data.md).
 
     Every curve is an observation of the lab's fit (``LabCurve``: its condition, its own
@@ -552,7 +553,7 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
     trials = []
     if read_dataset(dataset_dir):
         from .data import load_dataset
-        trials = load_dataset(dataset_dir)
+        trials = load_dataset(dataset_dir, windows, noise_from_data=noise_from_data)
     observations = list(curves) + list(trials)
     free_names = list(DEFAULT_FREE if free is None else free)
     for n in free_names:
@@ -615,6 +616,19 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
         if parts:
             findings.append(f"held-out RMS error, {word} (each group predicted from the others' fit): "
                             + ", ".join(parts))
+    def pooled(errs, obs):
+        v = [errs[c.name] for c in curves if c.observable in obs and errs.get(c.name) is not None]
+        return float(np.sqrt(np.mean(np.square(v)))) if v else None
+    vel = ("velocity_time", "force_velocity")
+    gain = None if best_c is None else {
+        "held_out": "leave-one-group-out refits (one load: its concentric and quick-release curves; or one "
+                    "isometric length), best candidate " + str(best),
+        "velocity_rmse_base_m_per_s": pooled(held_base, vel), "velocity_rmse_extended_m_per_s": pooled(held_best, vel),
+        "force_rmse_base_N": pooled(held_base, ("force_time",)),
+        "force_rmse_extended_N": pooled(held_best, ("force_time",)),
+        "velocity_noise_m_per_s": None, "force_noise_N": None, "feature_errors": {},
+        "per_trial": {n: {"base": c["held_out_rmse_base"], "extended": c["held_out_rmse_best"], "unit": c["unit"]}
+                      for n, c in per_curve.items()}}
     result = {
         "format": api.RESULT_FORMAT, "dataset": str(dataset_dir), "parameter_file": str(config.source),
         "n_trials": len(trials), "n_curves": len(curves),
@@ -622,10 +636,12 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
         "explained_fraction": api._num(vd.explained_fraction),
         "explained_fraction_in_sample": api._num(vd.explained_fraction_in_sample),
         "best_scored": rk.winner, "ranking": ranking,
-        "margin": api._num(rk.margin), "margin_groups_fraction": api._num(rk.margin_groups),
+        "margin": float(rk.margin) if math.isfinite(rk.margin) else 0.0,
+        "margin_groups_fraction": api._num(rk.margin_groups),
         "penalty_per_parameter": api._num(rk.penalty_per_param),
         "goodness_of_fit": api._clean(vd.goodness) if hasattr(api, "_clean") else None,
         "findings": findings, "notes": rk.notes + vd.notes,
+        "gain": gain,
         "curves": per_curve,
         "held_out_rms_by_figure": held_rms,
         "base_fit": {"cost_per_sample": api._num(base_fit.cost_per_sample),
@@ -646,6 +662,8 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
     result["_specs"] = {"base_fit": base_fit.spec, "extended_fit": best_c.fine.spec if best_c else None}
     if report_dir is not None:
         _curve_report(report_dir, result, curves)
+    if keep:
+        result["_internals"] = {"curves": curves, "trials": trials, "ranking": rk, "verdict": vd}
     return result
 
 
