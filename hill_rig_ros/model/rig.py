@@ -44,6 +44,9 @@ def length_range_m(config: Config) -> tuple[float, float]:
     return m.l_SEE0_m + 0.4 * m.l_CE_opt_m, m.l_SEE0_m + 1.9 * m.l_CE_opt_m
 
 
+_FLOATS = (float, np.float64)
+
+
 def check_stim(stim) -> float:
     """STIM must be a finite number in [0, 1] (Eq. 1)."""
     return check_number("stim", stim, lo=0.0, hi=1.0)
@@ -161,7 +164,8 @@ class Rig:
 
     def step(self, stim: float) -> Sample:
         """Advance one 1 ms sample with STIM (0..1) applied over it; returns the new sample."""
-        s = check_stim(stim)
+        # fast path for a float in range (NaN fails the comparison); the checker otherwise
+        s = float(stim) if type(stim) in _FLOATS and 0.0 <= stim <= 1.0 else check_stim(stim)
         if s != self._last_stim:
             self._h = math.copysign(min(abs(self._h), STIM_STEP_H), self._h)
             self._last_stim = s
@@ -215,12 +219,20 @@ class Rig:
         return self._sample
 
     def _make_sample(self) -> Sample:
-        y = self.y
-        xdot = y[3] if self._phase == P_FREE else 0.0
-        q, l_m, ldot_m, v_ce, F_m, F_ce = kinetics(y[0], y[1], y[2], xdot, self.P, self.flags)
-        return Sample(k=self.k, t_s=self.k / SAMPLE_RATE_HZ, q=float(q), l_ce_m=float(y[1]), l_m_m=float(l_m),
-                      v_m_m_per_s=float(ldot_m), f_mtc_N=float(F_m), height_m=float(self.P[X_SUPPORT] - y[2]),
-                      phase=PHASE_FROM_CODE[self._phase], lifted_off=self.lifted_off)
+        # the stepper's hot path (~half of a step): plain floats from one tolist(), and
+        # the frozen Sample filled through its __dict__ (its __init__ costs ~2 us)
+        y0, y1, y2, y3 = self.y[:4].tolist()
+        xdot = y3 if self._phase == P_FREE else 0.0
+        q, l_m, ldot_m, v_ce, F_m, F_ce = kinetics(y0, y1, y2, xdot, self.P, self.flags)
+        s = _new_object(Sample)
+        s.__dict__.update(k=self.k, t_s=self.k / SAMPLE_RATE_HZ, q=float(q), l_ce_m=y1,
+                          l_m_m=float(l_m), v_m_m_per_s=float(ldot_m), f_mtc_N=float(F_m),
+                          height_m=float(self.P[X_SUPPORT]) - y2,
+                          phase=PHASE_FROM_CODE[self._phase], lifted_off=self.lifted_off)
+        return s
+
+
+_new_object = object.__new__
 
 
 __all__ = ["Rig", "Sample", "DT_S", "SAMPLE_RATE_HZ", "check_stim", "check_setup", "length_range_m", "initial_state",
