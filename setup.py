@@ -57,6 +57,7 @@ data_files = [
 ]
 data_files += tree("config", os.path.join(share, "config"))
 data_files += tree("msg_defs", os.path.join(share, "msg_defs"))
+data_files += tree("launch", os.path.join(share, "launch"))  # ros2 launch hill_rig_ros rig.launch.py
 
 setup(
     name=PACKAGE,

@@ -401,3 +401,47 @@ def test_bad_stimulation_rejected_counted_and_survived(ros):
     pub.publish(T("std_msgs/msg/Float64")(data=1.7))
     assert ros.spin_until(lambda: rig.diagnostics()["stim_clamped"] == 1, 5.0)
     assert rig.state()["stim"] == 1.0
+
+
+# ------------------------------------------------------- QoS overrides, remapping --
+
+def _rig_with_args(args):
+    """A RigNode (not started) in a fresh Context initialised with ROS arguments."""
+    ctx = Context()
+    rclpy.init(context=ctx, args=["rig_node", "--ros-args", *args])
+    return ctx, RigNode(context=ctx, start=False,
+                        parameter_overrides=[Parameter("realtime_factor", value=0.0)])
+
+
+def test_qos_of_the_1khz_streams_is_overridable_by_parameters():
+    """rclpy's QoS overriding (qos_overrides.<topic>.publisher.<policy>, read-only) on the
+    1 kHz sensor streams: a launch file or params file can make ~/encoder reliable and
+    deeper; the contract's sensor-data QoS stays the default; ~/samples is not open to it."""
+    p = "qos_overrides./rig/encoder.publisher."
+    ctx, rig = _rig_with_args(["-p", p + "reliability:=reliable", "-p", p + "depth:=250"])
+    try:
+        q = rig.pub_encoder.qos_profile
+        assert q.reliability == ReliabilityPolicy.RELIABLE and q.depth == 250
+        d = C.qos("sensor_data")
+        f = rig.pub_force.qos_profile
+        assert (f.reliability, f.depth) == (d.reliability, d.depth)  # = the contract
+        for topic in ("force", "force_raw", "encoder", "encoder_counts", "stimulation_applied"):
+            assert rig.has_parameter(f"qos_overrides./rig/{topic}.publisher.depth"), topic
+        assert not rig.has_parameter("qos_overrides./rig/samples.publisher.depth")
+        assert rig.describe_parameter(p + "depth").read_only
+    finally:
+        rig.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def test_encoder_remapped_to_joint_states():
+    """The documented remap (launch file joint_states:=true): ~/encoder appears as
+    /joint_states with its type, and /rig/encoder is gone."""
+    ctx, rig = _rig_with_args(["-r", "/rig/encoder:=/joint_states"])
+    try:
+        pubs = dict(rig.get_publisher_names_and_types_by_node("rig", "/"))
+        assert pubs.get("/joint_states") == ["sensor_msgs/msg/JointState"]
+        assert "/rig/encoder" not in pubs and "/rig/encoder_counts" in pubs
+    finally:
+        rig.destroy_node()
+        rclpy.shutdown(context=ctx)
