@@ -127,7 +127,7 @@ def main() -> int:
     ap.add_argument("--rt-priority", type=int, default=0,
                     help="SCHED_FIFO priority of the rig's device loop and of the bare loop "
                     "(rig parameter rt_priority); the subscriber here runs one below it")
-    ap.add_argument("--depth", type=int, default=1000,
+    ap.add_argument("--depth", type=int, default=5000,
                     help="history depth of the counting subscriber (best effort)")
     ap.add_argument("--executor", choices=("events", "single"), default="events",
                     help="executor of the counting subscriber (rclpy's EventsExecutor or "
@@ -265,15 +265,19 @@ def main() -> int:
     print(f"    max                    {r_max:9.3f}    {b['max_s'] * 1e3:9.3f} ms")
     print(f"    later than 1 ms        {r['late']:9d}    {bb['late']:9d}     "
           f"{ratio(r['late'], bb['late']):6.2f}   (target <= 2)")
-    first, last = windows[0], windows[-1]
-    ticks = int(last["ticks"]) - int(first["ticks"])
-    pub0, pub1 = json.loads(first["live_published"]), json.loads(last["live_published"])
-    print(f"  device side over {ticks} ticks ({float(last['achieved_rate_hz']):.2f} Hz since "
-          f"its start): published per topic " + ", ".join(
-              f"{k} {pub1[k] - pub0[k]}" for k in pub1 if k != "force_raw" or True))
-    dev_lost = sum(max(0, ticks - (pub1[k] - pub0[k])) for k in pub1)
-    print(f"    samples lost on the device side: {dev_lost}  (target 0); gc: "
-          f"{last['gc_collections']} collections since start, longest "
+    last = windows[-1]
+    ticks = int(last["ticks"])
+    pub = json.loads(last["live_published"])
+    backlog = int(last.get("publish_backlog", 0))
+    overruns = int(last.get("ring_overruns", 0))
+    print(f"  device side since the rig's start ({ticks} ticks, "
+          f"{float(last['achieved_rate_hz']):.2f} Hz): published per 1 kHz topic "
+          + ", ".join(f"{k} {v}" for k, v in pub.items())
+          + f"; {backlog} in flight to the publisher at that moment")
+    dev_lost = overruns + max(0, max(ticks - v - backlog for v in pub.values()))
+    print(f"    samples lost on the device side: {dev_lost}  (target 0; ticks - published - "
+          f"in flight, + ring overruns {overruns}); gc in the device loop: "
+          f"{last['gc_collections']} collections, longest "
           f"{float(last['gc_pause_max_s']) * 1e3:.2f} ms")
     lost_total = span_total = 0
     print("  subscriber side (after discovery):")

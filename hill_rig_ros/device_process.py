@@ -100,6 +100,15 @@ def _child(conn, notify_w, queue, path: str, config, setup, kwargs: dict) -> Non
     rig.reset()
     dev = Device(config, setup, rig, out, **kwargs)
     out.device = dev
+    prio = int(kwargs.get("rt_priority", 0))
+    if prio > 1:
+        # this thread and the queue's feeder (started later, from here or the loop) run
+        # SCHED_FIFO one below the loop: a helper holding the GIL must not be preempted
+        # by ordinary processes while the loop waits for it (priority inversion)
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio - 1))
+        except (PermissionError, OSError):
+            pass  # the loop itself reports whether FIFO was granted
     out.header[2] = 1
     conn.send(("ready", None))
     try:
@@ -261,6 +270,7 @@ class DeviceProcess:
     def diagnostics(self, window: bool = False, extra: Callable[[], dict] | None = None) -> dict:
         d = self._call("diagnostics", window)
         d["ring_overruns"] = self.ring_overruns
+        d["publish_backlog"] = int(self._header[0]) - self._read
         if extra is not None:
             d.update(extra())
         return d

@@ -166,6 +166,12 @@ nodes:
         name: ~/start_trial
         type: std_srvs/srv/Trigger
         desc: "reset, then run the timed plan (plan.* parameters) on the device clock from the next tick; answers at once; the end is announced on ~/state (status done) after the last ~/samples message"
+    # Not listed below (rclpy declares them): QoS overrides of the five 1 kHz publishers
+    # (force, force_raw, encoder, encoder_counts, stimulation_applied), read-only,
+    # qos_overrides./rig/<topic>.publisher.{reliability,history,depth,durability};
+    # default = their profile above (QoSOverridingOptions.with_default_policies()).
+    # Remap for joint-state tools: --ros-args -r /rig/encoder:=/joint_states
+    # (launch/rig.launch.py joint_states:=true). docs/ros-interface.md, Outputs.
     parameters:   # declared from here (ParameterDescriptor: description + unit, range, read_only)
       mode:               {type: string,  default: concentric, values: [isometric, concentric, quick_release], desc: "contraction mode (Fig. 3 trigger T: locked, released, released after full activation); refused while a trial runs"}
       load_kg:            {type: double,  default: 0.1, unit: kg, range: [0.0, 20.0], desc: "hanging mass, > 0 (unused in isometric mode); refused while a trial runs"}
