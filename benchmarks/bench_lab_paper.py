@@ -34,12 +34,23 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--report", default=None, help="write RESULT.json and the report here")
+    ap.add_argument("--perturbed", action="store_true",
+                    help="truth from lab.truth.draw_truth (parameters perturbed, nuisances, sensor noise)")
     a = ap.parse_args(argv)
     mag = {"D_SE": 0.3, "R_SE": 0.01} if a.mechanism == "serial_damping_force_dependent" else None
     print(f"load average {os.getloadavg()}; cpus {os.cpu_count()}")
     with tempfile.TemporaryDirectory(prefix="bench_lab_paper_") as d:
         t0 = time.perf_counter()
-        man = make_dataset(d, a.mechanism, mag, protocol="paper", seed=a.seed)
+        if a.perturbed:
+            import numpy as np
+            from hill_rig_ros.lab.truth import draw_truth, write_truth_dataset
+            from hill_rig_ros.model import load_config
+            mech = None if a.mechanism == "none" else a.mechanism
+            truth = draw_truth(load_config(), np.random.default_rng(a.seed), mech, magnitude=mag)
+            man = write_truth_dataset(d, truth, "paper", seed=a.seed)
+            man["mechanism_parameters"] = truth.mechanism_parameters
+        else:
+            man = make_dataset(d, a.mechanism, mag, protocol="paper", seed=a.seed)
         print(f"dataset: {len(man['trials'])} trials, hidden {man['mechanism']} {man['mechanism_parameters']} "
               f"({time.perf_counter() - t0:.1f} s to simulate and record)")
         t1, c1 = time.perf_counter(), time.process_time()
@@ -49,10 +60,19 @@ def main(argv=None):
         res = analyze(d, effort=a.effort, workers=a.workers, **kw)
         wall, cpu = time.perf_counter() - t1, time.process_time() - c1
     print(f"\nlab: {wall:.1f} s wall ({cpu:.1f} s CPU in the parent; workers extra), "
-          f"{res['timing']['simulations']} simulations, {res['timing']['simulations_stopped']} stopped "
-          f"(target <= 120 s)")
-    print(f"cause: {res['cause']}   margin {res['margin']:.4g} (relative {res['margin_relative']:.3g}); "
-          f"better in {res['margin_groups_fraction']:.2f} of the held-out groups")
+          f"{res['timing']['simulations']} simulations, {res['timing']['simulations_restarted_after_stall']} "
+          f"restarted after a stall (target <= 120 s)")
+    for st, v in res["timing"]["stages"].items():
+        print(f"  stage {st:16s} {v['seconds']:7.1f} s  {v['simulations']:7d} simulations")
+    ef = res["explained_fraction"]
+    print(f"cause: {res['cause']} (best candidate {res['best_candidate']}, explained fraction "
+          f"{'n/a' if ef is None else f'{ef:.3f}'})   margin {res['margin']:.4g} (relative {res['margin_relative']:.3g}); "
+          f"better in {100 * (res['margin_groups_fraction'] or 0):.0f} % of the held-out groups")
+    for who, chans in res["goodness_of_fit"].items():
+        if isinstance(chans, dict) and who in ("base", "best_candidate"):
+            for ch, c in chans.items():
+                print(f"  fit {who:15s} {ch:9s} chi2/N {c['chi2_per_residual']:.4g} (bound {c['bound']:.3g}, "
+                      f"rho1 {c['lag1_autocorrelation']:.2f})")
     for r in res["ranking"]:
         print(f"  {r['cause']:32s} {r['stage']:8s} score {r['score']:12.5g}  in-sample {r['in_sample_cost_per_sample']:10.4g}  "
               + ", ".join(f"{k} = {v:.4g}" for k, v in r["parameters"].items()))

@@ -71,9 +71,8 @@ def run_story(out: Path, *, params: str | None = None, seed: int = 0, use_ros: b
     except ImportError as exc:
         _say(f"model lab unavailable ({exc})")
         return 1
-    from .lab.identify import print_progress
     result = analyze(dataset, params=params, json_path=out / "RESULT.json", report_dir=out / "report",
-                     progress=print_progress)
+                     progress="bar")
     _say(f"cause named: {result['cause']} (margin {result.get('margin')})")
     gain = result.get("gain")
     if gain:

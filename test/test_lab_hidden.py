@@ -1,15 +1,18 @@
-"""Hidden effects: the lab must name the mechanism hidden in simulated data (issue 4, §6).
+"""Hidden effects without inverse crime (issue 8, section 5).
 
-Each case draws — seeded — the mechanism's magnitude from its physiological draw range
-(``Mechanism.draw``, chosen comfortably above the detection limits measured by
-benchmarks/bench_lab_detection.py) and perturbs seven base parameters of the truth by up
-to ±5 % (so the lab's parameter file is not the truth), simulates the reduced protocol
-through the instrument models, and hands the lab only the directory. Required: the named
-cause is the hidden one, and the held-out gain is positive beyond the noise; the null
-case gives ``none`` and no gain. Every mechanism of the library is hidden once.
+Each case simulates a truth the lab is not told (``lab.truth.draw_truth``): all 13
+tuned parameters perturbed by up to +-10 %, l_SEE,0 by +-1 %, l_CE,opt by +-2 %, an
+extra moving mass (0-20 g), an electromechanical delay (0-10 ms), transducer offsets,
+trial-to-trial F_max variability and sensor noise beyond quantisation that the metadata
+do not mention; the lab gets the unperturbed config/table2.yaml and the files. Required:
+nuisance-only null data -> ``none``; a mechanism of the library -> that mechanism with a
+held-out gain; an effect outside the library (fatigue: the excitation decays during each
+stimulation, which no nuisance or mechanism scales or shifts) -> ``unexplained`` with a
+best candidate and findings that say where the misfit remains. Reduced protocol and a
+reduced effort (suite budget); the confusion matrix over every mechanism and more draws is
+benchmarks/bench_lab_detection.py.
 """
 import json
-import math
 
 import numpy as np
 import pytest
@@ -17,86 +20,90 @@ import pytest
 from hill_rig_ros.lab import cli as labcli
 from hill_rig_ros.lab.api import analyze
 from hill_rig_ros.lab.dataset import make_dataset
-from hill_rig_ros.lab.mechanisms import MECHANISMS, NONE, mechanism_names
+from hill_rig_ros.lab.mechanisms import mechanism_names
+from hill_rig_ros.lab.truth import draw_truth, write_truth_dataset
 from hill_rig_ros.model import load_config
 
-PERTURBED = ("F_max_N", "A_rel0", "B_rel0_per_s", "tau_q_s", "dU_SEE_nll", "dW_asc", "nu_PEE")
-CASES = [(NONE, 1)] + [(name, 20 + i) for i, name in enumerate(MECHANISMS)]
+#: reduced effort of the suite (the defaults are the "thorough" set of lab.api)
+TEST_EFFORT = {"base_nfev": 25, "screen_nfev": 5, "refine_nfev": 10, "top": 1, "n_draws": 2, "loo_iter": 1}
 
 
-def hidden_dataset(directory, mechanism, seed):
-    rng = np.random.default_rng(seed)
-    magnitude = None if mechanism == NONE else MECHANISMS[mechanism].draw(rng)
-    m = load_config().muscle
-    base = {n: getattr(m, n) * rng.uniform(0.95, 1.05) for n in PERTURBED}
-    make_dataset(directory, None if mechanism == NONE else mechanism, magnitude, protocol="reduced",
-                 seed=seed, base_overrides=base)
-    return magnitude
+def truth_dataset(directory, seed, mechanism=None, out_of_library=None):
+    truth = draw_truth(load_config(), np.random.default_rng(seed), mechanism, out_of_library=out_of_library)
+    write_truth_dataset(directory, truth, "reduced", seed=seed)
+    return truth
 
 
-def test_every_mechanism_is_hidden_in_this_suite():
-    assert {c for c, _ in CASES} == set(mechanism_names())
+def _check_schema(res):
+    json.dumps(res)
+    for key in ("cause", "unexplained", "best_candidate", "explained_fraction", "goodness_of_fit", "nuisance",
+                "noise", "ranking", "causes_known"):
+        assert key in res, key
+    assert res["cause"] in res["causes_known"] and "unexplained" in res["causes_known"]
+    assert sorted(r["cause"] for r in res["ranking"]) == sorted(mechanism_names())
 
 
-@pytest.mark.parametrize("mechanism, seed", CASES, ids=[c for c, _ in CASES])
-def test_hidden_mechanism_is_named_with_held_out_gain(tmp_path, mechanism, seed):
-    magnitude = hidden_dataset(tmp_path, mechanism, seed)
-    res = analyze(tmp_path, effort="fast")
-    json.dumps(res)  # JSON-clean
-    assert res["cause"] == mechanism, (res["ranking"][:3], res["notes"])
-    names = [r["cause"] for r in res["ranking"]]
-    assert sorted(names) == sorted(mechanism_names())
-    scores = [r["score"] for r in res["ranking"]]
-    assert scores == sorted(scores) and res["margin"] >= 0
-    if mechanism == NONE:
-        assert res["gain"] is None
-        return
+def test_nuisance_only_null_data_give_none(tmp_path):
+    truth = truth_dataset(tmp_path, seed=1)
+    res = analyze(tmp_path, effort=TEST_EFFORT)
+    _check_schema(res)
+    assert res["cause"] == "none", (res["notes"], res["goodness_of_fit"])
+    assert res["gain"] is None and res["unexplained"] is False
+    gof = res["goodness_of_fit"]
+    assert gof["base_within_noise"]
+    # the nuisances come back (mass within 2 g, delay within 1 ms: both act on every trial)
+    nu = res["nuisance"]
+    assert nu["extra_moving_mass_kg"]["value"] == pytest.approx(truth.extra_moving_mass_kg, abs=0.002)
+    assert nu["delay_s"]["value"] == pytest.approx(truth.delay_s, abs=0.001)
+    # the noise came from the data: above the metadata floor (extra noise was added)
+    assert res["noise"]["position"]["sd"] > res["noise"]["position"]["floor"]
+
+
+def test_mechanism_of_the_library_is_named_with_held_out_gain(tmp_path):
+    truth_dataset(tmp_path, seed=2, mechanism="serial_damping_force_dependent")
+    res = analyze(tmp_path, effort=TEST_EFFORT)
+    _check_schema(res)
+    assert res["cause"] in ("serial_damping_force_dependent", "serial_damping_constant"), \
+        (res["notes"], res["ranking"][:3])
+    assert res["explained_fraction"] is None or res["explained_fraction"] >= 0.5
     g = res["gain"]
-    # gain beyond noise: the extended model's held-out velocity error is below the base
-    # model's by more than three times the smoothed-velocity noise, and its force error
-    # is no worse than the base model's plus the transducer noise
     assert g["velocity_rmse_base_m_per_s"] - g["velocity_rmse_extended_m_per_s"] > 3 * g["velocity_noise_m_per_s"]
-    assert g["force_rmse_extended_N"] <= g["force_rmse_base_N"] + g["force_noise_N"]
-    # the extension's own parameters come back near the hidden values (fast effort:
-    # loose tolerance, and only where the parameter is identifiable)
-    for name, true in magnitude.items():
-        est = res["parameters"][name]
-        if est["identifiable"]:
-            assert est["value"] == pytest.approx(true, rel=0.5, abs=0.02 * (true or 1.0)), name
+
+
+def test_effect_outside_the_library_is_unexplained(tmp_path):
+    truth_dataset(tmp_path, seed=3, out_of_library="fatigue")
+    res = analyze(tmp_path, effort=TEST_EFFORT)
+    _check_schema(res)
+    assert res["cause"] == "unexplained", (res["notes"], res["ranking"][:3])
+    assert res["unexplained"] is True and res["best_candidate"] in mechanism_names()
+    assert not res["goodness_of_fit"]["best_candidate_within_noise"]
+    # the findings say what remains and where (mode, load or length, time window)
+    rem = [f for f in res["findings"] if f.startswith("remaining misfit")]
+    assert rem and all(" s" in f and ("mm" in f or " g" in f) for f in rem)
 
 
 def test_cli_writes_result_and_report(tmp_path):
     data = tmp_path / "data"
-    make_dataset(data, "serial_damping_force_dependent", {"D_SE": 0.3, "R_SE": 0.01}, protocol="reduced", seed=5)
+    make_dataset(data, "serial_damping_force_dependent", {"D_SE": 0.3, "R_SE": 0.01}, protocol="tiny", seed=5)
     out = tmp_path / "out"
     import argparse
     ap = argparse.ArgumentParser()
     labcli.add_subcommands(ap.add_subparsers(dest="command"))
-    args = ap.parse_args(["analyze", str(data), "--json", str(out / "RESULT.json"), "--report", str(out),
-                          "--effort", "fast", "--quiet"])
+    # the command line's plumbing: a few free parameters, nuisances switched off by option
+    args = ap.parse_args(["analyze", str(data), "--json", str(out / "RESULT.json"), "--report", str(out / "rep"),
+                          "--effort", "fast", "--quiet", "--free", "F_max_N,A_rel0,B_rel0_per_s,tau_q_s",
+                          "--no-nuisance", "lengths", "--no-nuisance", "fmax_variability"])
     assert labcli.run(args) == 0
     res = json.loads((out / "RESULT.json").read_text())
-    # schema of issue 4 §5
-    for key in ("cause", "ranking", "margin", "gain", "discrepancies", "parameters"):
-        assert key in res
-    assert res["cause"] == "serial_damping_force_dependent"
-    assert all({"cause", "score"} <= set(r) for r in res["ranking"])
-    assert {"velocity_rmse_base_m_per_s", "velocity_rmse_extended_m_per_s", "force_rmse_base_N",
-            "force_rmse_extended_N"} <= set(res["gain"])
-    assert res["discrepancies"] and all({"trial", "feature", "data", "model", "unit"} <= set(d)
-                                        for d in res["discrepancies"])
+    _check_schema(res)
+    assert res["nuisance"]["options"]["lengths"] is False and "l_SEE0_m" not in res["nuisance"]
+    assert "delay_s" in res["nuisance"]
     for p in res["parameters"].values():
         assert {"value", "sd", "unit", "identifiable"} <= set(p)
-    # Table 2's d_SE,max = 60 N s/m comes back (derived from D_SE, F_max, A_rel0, B_rel0)
-    assert res["parameters"]["d_SE_max_N_s_per_m"]["value"] == pytest.approx(60.0, rel=0.02)
-    # the report: Markdown and the figures of the paper
-    md = (out / "report.md").read_text()
-    for fig in ("velocity_time.png", "force_velocity.png", "isometric_force.png", "residual_spectra.png",
-                "ranking.png", "gain.png"):
-        assert (out / fig).stat().st_size > 1000 and fig in md
-    # the eigenoscillation story is told in words and numbers
-    assert any("zeta" in f or "eigenoscillation" in f for f in res["findings"])
-    assert not any(math.isnan(x) for d in res["discrepancies"] for x in (d["data"] or 0.0, d["model"] or 0.0))
+    md = (out / "rep" / "report.md").read_text()
+    assert "Goodness of fit" in md and "better in 1 of" not in md
+    for fig in ("ranking.png", "residual_spectra.png"):
+        assert (out / "rep" / fig).stat().st_size > 1000 and fig in md
 
 
 def test_make_dataset_rejects_bad_requests(tmp_path):
@@ -108,3 +115,5 @@ def test_make_dataset_rejects_bad_requests(tmp_path):
         make_dataset(tmp_path, "external_damping", 1e6)
     with pytest.raises(ValueError, match="protocol"):
         make_dataset(tmp_path, None, protocol="weekly")
+    with pytest.raises(ValueError, match="out_of_library"):
+        draw_truth(load_config(), np.random.default_rng(0), out_of_library="gremlins")

@@ -133,28 +133,33 @@ def test_empty_dataset_is_a_value_error(tmp_path):
         labdata.load_dataset(tmp_path)
 
 
-def test_a_stalled_simulation_is_stopped_and_counted(clean_dataset, monkeypatch):
-    # a parameter corner where the core crawls must not hold the lab: the worker running
-    # it is killed after its deadline and the prediction comes back as failed
+def test_a_hung_worker_changes_no_result(clean_dataset, monkeypatch):
+    # a worker that hangs (here: sleeps in the forked worker only) must neither hold the
+    # lab nor change a prediction: after its deadline the simulation is computed in the
+    # parent process, without a deadline, and gives the same numbers as an undisturbed run
+    import os
     import time
     from hill_rig_ros.lab import simulate as S
     real = S._simulate
+    parent = os.getpid()
 
-    def slow_for_isometric(spec, cond):
-        if cond.mode == "isometric" and cond.length_m > 0.066:
+    def hangs_in_worker(spec, cond):
+        if os.getpid() != parent and cond.mode == "isometric" and cond.length_m > 0.066:
             time.sleep(30.0)
         return real(spec, cond)
 
-    monkeypatch.setattr(S, "_simulate", slow_for_isometric)  # forked workers inherit it
     trials = labdata.load_dataset(clean_dataset)
+    spec = base_spec(load_config())
+    with S.Predictor(trials, workers=0) as pr0:
+        ref = pr0.predict(spec)
+    monkeypatch.setattr(S, "_simulate", hangs_in_worker)  # forked workers inherit it
     t0 = time.monotonic()
     with S.Predictor(trials, workers=2, per_sim_timeout_s=0.5, job_timeout_s=0.5) as pr:
-        preds = pr.predict(base_spec(load_config()))
-        stopped = pr.n_timeouts
-    elapsed = time.monotonic() - t0
-    assert elapsed < 10.0
-    assert stopped == 1
-    bad = [c for c, p in preds.items() if not p.ok]
-    assert len(bad) == 1 and pr.conditions[bad[0]].length_m > 0.066
-    assert "exceeded" in preds[bad[0]].error
-    assert all(p.ok for c, p in preds.items() if c != bad[0])
+        preds = pr.predict(spec)
+        moved = pr.n_timeouts
+    assert time.monotonic() - t0 < 20.0
+    assert moved == 1
+    assert set(preds) == set(ref)
+    for c in ref:
+        assert preds[c].ok and np.array_equal(preds[c].height_m, ref[c].height_m)
+        assert np.array_equal(preds[c].force_N, ref[c].force_N)

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import tempfile
 import time
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
@@ -27,24 +29,44 @@ from ..model import load_config
 from . import diagnose as D
 from ._blas import single_threaded_blas
 from .data import LabTrial, Windows, load_dataset
-from .identify import FitProblem, FitResult, fit, free_specs
+from .identify import FitProblem, FitResult, NuisanceOptions, fit, free_specs
 from .mechanisms import BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, base_spec, mechanism_names
-from .select import Candidate, LooResult, loo, rank, refine, simulate_loo
+from .progress import Progress
+from .select import Candidate, LooResult, judge, loo_refit, rank, refine
 from .simulate import Predictor
 
-__all__ = ["analyze", "LabOptions", "RESULT_FORMAT", "FAST", "THOROUGH"]
+__all__ = ["analyze", "RESULT_FORMAT", "FAST", "THOROUGH", "UNEXPLAINED", "write_json_atomic"]
 
-RESULT_FORMAT = "hill-rig-lab-result/1"
+RESULT_FORMAT = "hill-rig-lab-result/2"
 
-
-class LabOptions(dict):
-    """Effort settings of a lab run (plain dict with defaults; see ``analyze``)."""
-
+#: The verdict when no candidate of the library explains the data within noise.
+UNEXPLAINED = "unexplained"
 
 #: Defaults: the paper protocol in ~2 minutes on 2 cores.
-THOROUGH = dict(base_nfev=30, screen_nfev=12, refine_nfev=25, top=3, n_draws=4)
+THOROUGH = dict(base_nfev=40, screen_nfev=12, refine_nfev=25, top=3, n_draws=4, loo_iter=2)
 #: Reduced effort for tests and quick looks.
-FAST = dict(base_nfev=20, screen_nfev=8, refine_nfev=12, top=2, n_draws=2)
+FAST = dict(base_nfev=30, screen_nfev=8, refine_nfev=15, top=2, n_draws=2, loo_iter=1)
+
+
+def write_json_atomic(path: str | Path, doc: dict) -> Path:
+    """Write JSON to a temp file in the same directory, fsync, rename: a reader (or a
+    crash) never sees a half-written file."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(json.dumps(doc, indent=2) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return p
 
 
 def _num(x):
@@ -59,7 +81,7 @@ def _rmse(parts: Sequence[np.ndarray]) -> float | None:
     return float(math.sqrt(float(np.mean(a * a))))
 
 
-def _heldout_errors(trials: Sequence[LabTrial], pr: Predictor, lr: LooResult) -> dict:
+def _heldout_errors(trials: Sequence[LabTrial], pr: Predictor, lr: LooResult, offsets: bool = False) -> dict:
     """Velocity (m/s) and force (N) errors of held-out predictions, per trial."""
     vel, force = {}, {}
     for g, preds in lr.predictions.items():
@@ -71,7 +93,9 @@ def _heldout_errors(trials: Sequence[LabTrial], pr: Predictor, lr: LooResult) ->
                 continue
             idx = t.residual_index
             if t.mode == "isometric":
-                force[t.name] = p.force_N[np.minimum(idx, p.force_N.size - 1)] - t.force_N[idx]
+                e = p.force_N[np.minimum(idx, p.force_N.size - 1)] - t.force_N[idx]
+                # a transducer offset is a per-trial nuisance, not model error
+                force[t.name] = e - float(np.mean(e)) if offsets else e
             else:
                 v = p.velocity_m_per_s
                 vel[t.name] = v[np.minimum(idx, v.size - 1)] - t.velocity_m_per_s[idx]
@@ -96,8 +120,9 @@ def _feature_errors(trials, pr, lr: LooResult, data_f) -> dict[str, list[float]]
 
 
 def _gain(trials, pr, base: Candidate, ext: Candidate, data_f) -> dict:
-    eb = _heldout_errors(trials, pr, base.loo)
-    ee = _heldout_errors(trials, pr, ext.loo)
+    offsets = base.best_fit.problem.nuisance.force_offsets
+    eb = _heldout_errors(trials, pr, base.loo, offsets)
+    ee = _heldout_errors(trials, pr, ext.loo, offsets)
     fb = _feature_errors(trials, pr, base.loo, data_f)
     fe = _feature_errors(trials, pr, ext.loo, data_f)
     vnoise = [t.sigma_velocity_m_per_s for t in trials if t.mode != "isometric"
@@ -162,12 +187,20 @@ def analyze(dataset_dir: str | Path, params: str | Path | None = None, **kwargs)
         config/table2.yaml); never taken from the trials
     free : base parameters to fit (default ``mechanisms.DEFAULT_FREE``); a name outside
         the lab's catalogue is a ValueError
+    nuisance : ``identify.NuisanceOptions`` (default: all nuisances fitted), or a mapping
+        of its fields (e.g. {"delay": False}), or "off"
+    noise_from_data : estimate each channel's noise SD from the data (default True; the
+        metadata's SD is the floor either way)
+    tolerance : goodness-of-fit tolerance (chi^2 per residual within 1 + tolerance, or the
+        statistical bound if larger; default 0.5)
     windows : analysis windows (``data.Windows``)
     effort : "thorough" (default), "fast", or a mapping overriding base_nfev, screen_nfev,
-        refine_nfev, top, n_draws
-    workers : simulation threads (default: CPU count, at most 4)
-    progress : callable receiving one line per step (e.g. ``identify.print_progress``)
-    json_path / report_dir : where to write RESULT.json / the Markdown report
+        refine_nfev, top, n_draws, loo_iter
+    workers : simulation processes (default: CPU count, at most 4)
+    progress : None (silent), "bar" (tqdm bar on stderr: stage, fraction, time left) or a
+        callable receiving one line per stage (e.g. ``identify.print_progress``)
+    json_path / report_dir : where to write RESULT.json / the Markdown report (both
+        atomically: temp name, then rename)
     penalty : score penalty per mechanism parameter (default ln(N)/N, BIC-like)
     keep : also return the internal objects under the key "_internals" (not JSON)
     """
@@ -175,11 +208,101 @@ def analyze(dataset_dir: str | Path, params: str | Path | None = None, **kwargs)
         return _analyze(dataset_dir, params, **kwargs)
 
 
+def _nuisance_options(nuisance) -> NuisanceOptions:
+    if nuisance is None:
+        return NuisanceOptions()
+    if isinstance(nuisance, NuisanceOptions):
+        return nuisance
+    if nuisance == "off":
+        return NuisanceOptions.off()
+    if isinstance(nuisance, Mapping):
+        import dataclasses
+        known = {f.name for f in dataclasses.fields(NuisanceOptions)}
+        unknown = set(nuisance) - known
+        if unknown:
+            raise ValueError(f"nuisance has unknown key(s) {sorted(unknown)}; allowed: {sorted(known)}")
+        return NuisanceOptions(**nuisance)
+    raise ValueError(f"nuisance = {nuisance!r}; allowed: None, 'off', a mapping or NuisanceOptions")
+
+
+def _nuisance_report(fr: FitResult, opts: NuisanceOptions) -> dict:
+    """RESULT.json "nuisance": value, SD, unit, identifiable per nuisance of the final fit."""
+    from .mechanisms import LENGTH_NUISANCES, NUISANCE_PARAMETERS
+    out: dict = {"options": opts.as_dict()}
+    for name in list(NUISANCE_PARAMETERS) + list(LENGTH_NUISANCES):
+        e = fr.estimates.get(name)
+        if e is not None:
+            d = e.as_dict()
+            if name in LENGTH_NUISANCES:
+                m = fr.problem.spec0.config.muscle
+                d["bounds"] = [p.lower for p in fr.problem.free if p.name == name] + \
+                    [p.upper for p in fr.problem.free if p.name == name]
+            out[name] = d
+    per = fr.trial_nuisances
+    if opts.force_offsets:
+        offs = {k: v["offset_N"] for k, v in per.items() if "offset_N" in v}
+        out["force_offsets_N"] = {"per_trial": offs, "unit": "N",
+                                  "sd": _num(_offset_sd(fr)), "identifiable": True}
+    if opts.fmax_variability:
+        fac = {k: v["fmax_factor"] for k, v in per.items() if "fmax_factor" in v}
+        vals = np.array(list(fac.values())) if fac else np.zeros(0)
+        out["fmax_factors"] = {"per_trial": fac, "unit": "1", "prior_sd": opts.fmax_sd,
+                               "sd_across_trials": _num(float(np.std(vals))) if vals.size > 1 else None,
+                               "identifiable": _repeated(fr)}
+    return out
+
+
+def _offset_sd(fr: FitResult) -> float:
+    sds = [t.sigma / math.sqrt(max(t.residual_index.size, 1)) for t in fr.problem.trials if t.channel == "force"]
+    return float(np.median(sds)) if sds else float("nan")
+
+
+def _repeated(fr: FitResult) -> bool:
+    """Per-trial F_max factors are determined by the data only where a condition repeats."""
+    tc = fr.problem.predictor.trial_condition
+    return len(set(tc)) < len(tc)
+
+
+def _remaining_misfit(fr: FitResult, n_max: int = 6) -> list[str]:
+    """Where the best candidate still misses: the trials with the largest chi^2 per
+    residual, with the 50 ms window where the misfit is largest."""
+    prob = fr.problem
+    rows = []
+    for i in prob.fit_trials:
+        t = prob.trials[i]
+        a, _ = prob.offsets[i]
+        r = fr.residual[a:a + t.residual_index.size]
+        if r.size == 0:
+            continue
+        c2 = float(r @ r) / r.size
+        k = max(1, min(50, r.size))
+        win = np.convolve(r * r, np.ones(k) / k, mode="valid")
+        j = int(np.argmax(win))
+        t0 = t.time_s[t.residual_index[j]]
+        t1 = t.time_s[t.residual_index[min(j + k - 1, r.size - 1)]]
+        rows.append((c2, t, t0, t1, float(np.sqrt(np.mean(r * r))) * t.sigma))
+    rows.sort(key=lambda x: -x[0])
+    unit = {"force": "N", "position": "m"}
+    out = []
+    for c2, t, t0, t1, rms in rows[:n_max]:
+        if c2 <= 2.0:
+            break
+        rel = ""
+        if t.mode == "isometric":
+            rel = f"{t.length_m * 1e3:.2f} mm"
+        else:
+            rel = f"{t.load_kg * 1e3:.0f} g"
+        out.append(f"remaining misfit: {t.mode.value} {rel} ({t.name}): chi^2/N = {c2:.3g} "
+                   f"(RMS {rms:.3g} {unit.get(t.channel, '')} against noise {t.sigma:.3g}), "
+                   f"largest in {t0:.3f}-{t1:.3f} s")
+    return out
+
+
 def _analyze(dataset_dir: str | Path, params: str | Path | None = None, *, free: Sequence[str] | None = None,
-            windows: Windows | None = None, effort: str | Mapping = "thorough", workers: int | None = None,
-            progress: Callable[[str], None] | None = None, json_path: str | Path | None = None,
-            report_dir: str | Path | None = None, penalty: float | None = None,
-            keep: bool = False) -> dict:
+             windows: Windows | None = None, effort: str | Mapping = "thorough", workers: int | None = None,
+             progress=None, json_path: str | Path | None = None, report_dir: str | Path | None = None,
+             penalty: float | None = None, nuisance=None, noise_from_data: bool = True,
+             tolerance: float = 0.5, keep: bool = False) -> dict:
     t_start = time.perf_counter()
     opts = dict(THOROUGH)
     if isinstance(effort, str):
@@ -192,37 +315,74 @@ def _analyze(dataset_dir: str | Path, params: str | Path | None = None, *, free:
         if unknown:
             raise ValueError(f"effort has unknown key(s) {sorted(unknown)}; allowed: {sorted(THOROUGH)}")
         opts.update(effort)
-    say = progress or (lambda msg: None)
+    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and 0 <= tolerance <= 100):
+        raise ValueError(f"tolerance = {tolerance!r}; allowed: 0 <= tolerance <= 100")
+    if progress == "bar":
+        prog = Progress(bar=True)
+    elif progress is None:
+        prog = Progress()
+    elif callable(progress):
+        prog = Progress(lines=progress)
+    else:
+        raise ValueError(f"progress = {progress!r}; allowed: None, 'bar' or a callable")
+    try:
+        result, internals = _run(dataset_dir, params, free, windows, opts, workers, prog, penalty,
+                                 _nuisance_options(nuisance), noise_from_data, float(tolerance), t_start)
+        # the report first, RESULT.json last: a RESULT.json on disk marks a finished run
+        if report_dir is not None:
+            prog.stage("report")
+            from .report import write_report
+            write_report(report_dir, result, **internals["report"])
+        if json_path is not None:
+            write_json_atomic(json_path, result)
+    finally:
+        prog.close()
+    if keep:
+        result["_internals"] = internals
+    return result
+
+
+def _run(dataset_dir, params, free, windows, opts, workers, prog: Progress, penalty, nopts: NuisanceOptions,
+         noise_from_data: bool, tolerance: float, t_start: float):
     config = load_config(params)
     free_names = list(DEFAULT_FREE if free is None else free)
     for n in free_names:
         if n not in BASE_PARAMETERS:
             raise ValueError(f"free parameter {n!r} is unknown; allowed: {', '.join(BASE_PARAMETERS)}")
-    base_free = free_specs(free_names)
-    trials = load_dataset(dataset_dir, windows)
-    say(f"lab: {len(trials)} trials from {dataset_dir}")
+    nui_specs = [p for p in nopts.free_specs(config) if p.name not in free_names]
+    base_free = free_specs(free_names) + nui_specs
+    trials = load_dataset(dataset_dir, windows, noise_from_data=noise_from_data)
+    if not any(t.mode != "isometric" for t in trials):
+        base_free = [p for p in base_free if p.name != "extra_moving_mass_kg"]
+    if all(t.mode == "quick_release" for t in trials):
+        base_free = [p for p in base_free if p.name != "delay_s"]
+    prog.message(f"lab: {len(trials)} trials from {dataset_dir}")
     file_spec = base_spec(config)
     with Predictor(trials, workers=workers) as pr:
-        say(f"lab: {len(pr.conditions)} distinct conditions, {pr.workers} simulation threads")
-        # 1. identify the base model
-        prob = FitProblem(pr, file_spec, base_free, progress=progress, label="base fit")
+        prog.counter = lambda: pr.n_simulations
+        # 1. identify the base model (with the nuisances)
+        prog.stage("base fit", expected_ticks=opts["base_nfev"] + 2,
+                   detail=f"{len(trials)} trials, {len(pr.conditions)} conditions, {len(base_free)} parameters")
+        prob = FitProblem(pr, file_spec, base_free, progress=prog, label="base fit", nuisance=nopts)
         base = fit(prob, max_nfev=opts["base_nfev"])
-        say(f"lab: base fit cost/N = {base.cost_per_sample:.4g} ({base.seconds:.1f} s)")
         # 3. rank the candidates (before 2, whose model-side SDs reuse the refined base)
         rk = rank(pr, base, file_spec, base_free, top=opts["top"], screen_nfev=opts["screen_nfev"],
-                  refine_nfev=opts["refine_nfev"], penalty=penalty, progress=progress)
+                  refine_nfev=opts["refine_nfev"], penalty=penalty, progress=prog, loo_iter=opts["loo_iter"])
+        vd = judge(rk, tolerance)
         base_c = rk.candidates[NONE]
         base_final = base_c.fine or base
-        cause = rk.cause
+        cause = vd.cause
+        ext_name = cause if cause in MECHANISMS else None
         ext_c = None
-        if cause != NONE:
-            ext_c = rk.candidates[cause]
+        if ext_name is not None:
+            ext_c = rk.candidates[ext_name]
             if ext_c.fine is None:  # e.g. reduced to a mechanism that was screened out
-                ext_c.fine = refine(pr, ext_c, base_free, max_nfev=opts["refine_nfev"], progress=progress)
-                ext_c.loo = loo(ext_c.fine)
+                ext_c.fine = refine(pr, ext_c, base_free, max_nfev=opts["refine_nfev"], progress=prog)
+                ext_c.loo = loo_refit(ext_c.fine, file_spec, n_iter=opts["loo_iter"])
                 ext_c.stage = "refined"
-        say(f"lab: cause = {cause} (ranking {', '.join(rk.order[:4])})")
+        prog.message(f"lab: cause = {cause} (ranking {', '.join(rk.order[:4])})")
         # 2. diagnose: data vs base model (and the extended model), features with SDs
+        prog.stage("diagnose")
         disc, data_f, model_f = D.compare(trials, base_final, ext_c.fine if ext_c else None,
                                           n_draws=opts["n_draws"])
         text = D.findings(trials, disc, data_f, model_f)
@@ -230,20 +390,27 @@ def _analyze(dataset_dir: str | Path, params: str | Path | None = None, *, free:
         ablated_preds, ablation = None, []
         if ext_c is not None:
             from .select import _base_part
-            ab_spec = _base_part(ext_c.fine.spec, MECHANISMS[cause])
+            ab_spec = _base_part(ext_c.fine.spec, MECHANISMS[ext_name])
             ablated_preds = pr.predict(ab_spec)
             ab_f = {t.name: D.model_features(t, ablated_preds[pr.trial_condition[i]])
                     for i, t in enumerate(trials) if t.mode != "isometric" and ablated_preds[pr.trial_condition[i]].ok}
-            ablation = D.ablation_findings(trials, data_f, ab_f, MECHANISMS[cause].words)
-        # 4. gain on held-out trials: simulate the leave-one-out refits of both models
+            ablation = D.ablation_findings(trials, data_f, ab_f, MECHANISMS[ext_name].words)
+        # 4. gain on held-out trials: the leave-one-out refits of both models, simulated
         gain = None
         if ext_c is not None:
-            simulate_loo(base_c.fine.problem, base_c.loo)
-            simulate_loo(ext_c.fine.problem, ext_c.loo)
             gain = _gain(trials, pr, base_c, ext_c, data_f)
+        best_c = rk.candidates.get(vd.best_candidate)
+        remaining = []
+        if cause == UNEXPLAINED and best_c is not None and best_c.best_fit is not None:
+            remaining = _remaining_misfit(best_c.best_fit)
         final = ext_c.fine if ext_c is not None else base_final
         n_sims = pr.n_simulations
         n_timeouts = pr.n_timeouts
+        stage_times = prog.stage_times()
+        prog.counter = None
+        # the report simulates what it draws in this process (the pool is closed by then)
+        report_args = dict(trials=trials, predictor=pr, base_fit=base_final,
+                           ext_fit=final if ext_c else None, ranking=rk, data_f=data_f, ablated=ablated_preds)
     ranking = []
     for name in rk.order:
         c = rk.candidates[name]
@@ -251,52 +418,75 @@ def _analyze(dataset_dir: str | Path, params: str | Path | None = None, *, free:
         mech = MECHANISMS.get(name)
         ranking.append({
             "cause": name, "score": _num(c.score), "stage": c.stage, "n_parameters": c.n_params,
-            "held_out_cost_per_sample": _num(c.loo.score_chi2 if c.loo else None),
+            "held_out": "refits" if (c.loo is not None and c.loo.refit) else "linear",
+            "held_out_cost_per_sample": _num(c.loo.score_over(c.loo.score_groups) if c.loo else None),
             "in_sample_cost_per_sample": _num(fr.cost_per_sample if fr else None),
             "parameters": ({p.spec.name: _num(fr.values.get(p.spec.name)) for p in mech.parameters}
                            if mech and fr else {}),
         })
+    best_scored_mech = vd.best_candidate
     result = {
         "format": RESULT_FORMAT,
         "dataset": str(dataset_dir),
         "parameter_file": str(config.source),
         "n_trials": len(trials),
         "cause": cause,
+        "unexplained": cause == UNEXPLAINED,
+        "best_candidate": best_scored_mech,
+        "explained_fraction": _num(vd.explained_fraction),
+        "explained_fraction_in_sample": _num(vd.explained_fraction_in_sample),
         "best_scored": rk.winner,
         "ranking": ranking,
         "margin": _num(rk.margin),
         "margin_groups_fraction": _num(rk.margin_groups),
         "margin_relative": _num(rk.margin / max(rk.candidates[rk.winner].score, 1e-300)),
         "penalty_per_parameter": _num(rk.penalty_per_param),
+        "goodness_of_fit": _clean(vd.goodness),
+        "noise": {ch: {"sd": _num(sd), "floor": _num(fl), "unit": "N" if ch == "force" else "m",
+                       "from_data": noise_from_data}
+                  for ch, sd, fl in _noise_summary(trials)},
+        "nuisance": _clean(_nuisance_report(final, nopts)),
         "gain": gain,
         "discrepancies": [d.as_dict() for d in disc],
-        "findings": ablation + text,
+        "findings": remaining + ablation + text,
         "ablation": (None if ext_c is None else
-                     {"mechanism": cause, "what": "the extended model with the mechanism switched off, "
-                                                  "all other parameters kept (Fig. 11)",
+                     {"mechanism": ext_name, "what": "the extended model with the mechanism switched off, "
+                                                     "all other parameters kept (Fig. 11)",
                       "findings": ablation}),
-        "parameters": _parameters(final, cause if cause != NONE else None),
+        "parameters": _parameters(final, ext_name),
         "base_fit": {"cost_per_sample": _num(base_final.cost_per_sample),
                      "parameters": {n: e.as_dict() for n, e in base_final.estimates.items()}},
         "extended_fit": (None if ext_c is None else
-                         {"mechanism": cause, "cost_per_sample": _num(ext_c.fine.cost_per_sample)}),
-        "warnings": list(dict.fromkeys(base.warnings + base_final.warnings + (final.warnings if final else [])
-                                       + ([f"{n_timeouts} simulations stalled in the core and were stopped "
-                                           f"(counted as failed predictions)"] if n_timeouts else []))),
-        "notes": rk.notes,
-        "causes_known": list(mechanism_names()),
+                         {"mechanism": ext_name, "cost_per_sample": _num(ext_c.fine.cost_per_sample)}),
+        "warnings": list(dict.fromkeys(base.warnings + base_final.warnings + (final.warnings if final else []))),
+        "notes": rk.notes + vd.notes,
+        "causes_known": list(mechanism_names()) + [UNEXPLAINED],
         "timing": {"seconds": round(time.perf_counter() - t_start, 2), "simulations": n_sims,
-                   "simulations_stopped": n_timeouts},
+                   "simulations_restarted_after_stall": n_timeouts, "stages": stage_times},
     }
-    if json_path is not None:
-        p = Path(json_path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(result, indent=2) + "\n")
-    if report_dir is not None:
-        from .report import write_report
-        write_report(report_dir, result, trials, pr, base_final, final if ext_c else None, rk, data_f,
-                     ablated=ablated_preds)
-    if keep:
-        result["_internals"] = {"trials": trials, "ranking": rk, "base": base_final,
-                                "extended": final if ext_c else None, "predictor": pr, "data_features": data_f}
-    return result
+    internals = {"trials": trials, "ranking": rk, "verdict": vd, "base": base_final,
+                 "extended": final if ext_c else None, "predictor": pr, "data_features": data_f,
+                 "report": report_args}
+    return result, internals
+
+
+def _noise_summary(trials):
+    seen = {}
+    for t in trials:
+        seen.setdefault(t.channel, (t.sigma, t.noise_floor))
+    return [(ch, sd, fl) for ch, (sd, fl) in seen.items()]
+
+
+def _clean(x):
+    """JSON-clean: non-finite floats -> None, numpy scalars -> float."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return _num(float(x))
+    return x

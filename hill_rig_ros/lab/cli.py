@@ -6,6 +6,7 @@
 
     hill-rig analyze DATASET_DIR [--params FILE] --json RESULT.json --report REPORT_DIR
                      [--free NAME,NAME,...] [--effort thorough|fast] [--workers N] [--quiet]
+                     [--no-nuisance NAME ...] [--metadata-noise] [--tolerance X]
     hill-rig make-dataset OUT_DIR [--mechanism NAME] [--magnitude X] [--set NAME=VALUE ...]
                      [--protocol paper|reduced|tiny] [--seed N] [--params FILE]
                      [--base NAME=VALUE ...] [--overwrite]
@@ -48,7 +49,17 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--effort", choices=("thorough", "fast"), default="thorough",
                    help="optimiser budget (default thorough)")
     p.add_argument("--workers", type=int, default=None, help="simulation threads (default: CPU count, max 4)")
-    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--no-nuisance", action="append", default=[], metavar="NAME",
+                   choices=("extra_mass", "delay", "lengths", "force_offsets", "fmax_variability"),
+                   help="do not fit this nuisance (repeatable): extra_mass, delay, lengths, force_offsets, "
+                        "fmax_variability")
+    p.add_argument("--metadata-noise", action="store_true",
+                   help="noise SDs from the instrument metadata only (default: estimated from the data, "
+                        "metadata as the floor)")
+    p.add_argument("--tolerance", type=float, default=0.5,
+                   help="goodness-of-fit tolerance: chi^2 per residual within 1 + X counts as within noise "
+                        "(default 0.5)")
     p.set_defaults(func=run, lab_command="analyze")
 
     p = subparsers.add_parser("make-dataset", help="write a simulated protocol dataset with a hidden mechanism",
@@ -75,13 +86,16 @@ def run(args) -> int:
     """Execute a parsed ``analyze`` / ``make-dataset`` command; returns the exit status."""
     if args.lab_command == "analyze":
         from .api import analyze
-        from .identify import print_progress
         free = None if args.free is None else [s.strip() for s in args.free.split(",") if s.strip()]
+        nuisance = {n: False for n in args.no_nuisance} or None
         res = analyze(args.dataset, params=args.params, free=free, effort=args.effort, workers=args.workers,
-                      progress=None if args.quiet else print_progress, json_path=args.json,
-                      report_dir=args.report)
+                      progress=None if args.quiet else "bar", json_path=args.json,
+                      report_dir=args.report, nuisance=nuisance, noise_from_data=not args.metadata_noise,
+                      tolerance=args.tolerance)
         g = res["gain"]
-        print(f"cause: {res['cause']}  (margin {res['margin']:.4g}; ranking: "
+        ef = res["explained_fraction"]
+        print(f"cause: {res['cause']}  (best candidate {res['best_candidate']}, explained fraction "
+              f"{'n/a' if ef is None else f'{ef:.2f}'}; margin {res['margin']:.4g}; ranking: "
               + ", ".join(r["cause"] for r in res["ranking"][:4]) + ")")
         for line in res["findings"][:6]:
             print(f"  - {line}")

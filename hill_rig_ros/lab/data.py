@@ -10,13 +10,37 @@ From each trial it derives
 - the protocol (stimulation onset, duration, level, release instant) from the metadata,
   checked against the stimulation column;
 - the measured signals: encoder position (m, + up), its smoothed velocity and
-  acceleration (``hill_rig_ros.analysis.smoothing`` when available), the force from
-  m (g + a) while the load moves, and the transducer force (isometric mode);
-- the noise levels from the instrument metadata: encoder quantisation r/sqrt(12), and
-  transducer noise (+) ADC step/sqrt(12);
+  acceleration (``hill_rig_ros.analysis.smoothing``), and the transducer force
+  (isometric mode);
+- the noise levels: estimated from the data per channel (``noise``), with the
+  instrument metadata's SD (encoder quantisation r/sqrt(12); transducer noise (+) ADC
+  step/sqrt(12)) as a floor;
 - the analysis window and the residual samples used by the fit;
 - the group used for leave-one-out: one load (concentric and quick release of that load
   together) or one isometric length.
+
+Observations (the extension point for measured curves, issue 9). The fit sees a dataset
+as a list of *observations*; today each is a ``LabTrial``. What the fit, the nuisances,
+the noise estimator and the leave-one-group-out folds use of an observation is only:
+
+- ``condition``: a ``Condition`` (what the core must simulate; observations with equal
+  conditions share one simulation);
+- ``group`` (leave-one-out group name) and ``name`` (unique);
+- ``channel`` (noise channel name, e.g. "position", "force"; one SD per channel,
+  estimated from the data) and ``sigma`` / ``noise_floor`` (SD used and its floor,
+  channel units);
+- ``residual_index`` (its ``.size`` is the number of residuals) and
+  ``model_minus_data(prediction) -> ndarray`` (channel units) for a ``simulate.Prediction``
+  of its condition (time, height, force, lift-off time, load velocity at 1 ms);
+- ``mode`` (per-trial nuisances: force offsets apply to "force" channels).
+
+A measured derived curve (velocity vs time since lift-off, force vs time, force along a
+velocity path) is an observation class in ``lab/curves.py`` providing these attributes,
+with ``model_minus_data`` interpolating the prediction at the curve's abscissae (e.g.
+model velocity at lift-off + t_i) and a channel of its own ("velocity_curve", ...);
+``load_dataset`` output plus such curve observations go to ``simulate.Predictor`` and
+``identify.FitProblem`` unchanged. Extractors in ``diagnose`` only run on observations
+that are ``LabTrial``s.
 """
 from __future__ import annotations
 
@@ -27,8 +51,9 @@ from pathlib import Path
 import numpy as np
 
 from ..io import read_dataset
+from ..model import Mode, TrialPlan
 
-__all__ = ["LabTrial", "Windows", "load_dataset", "smooth_position", "SMOOTHER"]
+__all__ = ["Condition", "LabTrial", "Windows", "load_dataset", "smooth_position", "SMOOTHER"]
 
 
 @dataclass(frozen=True)
@@ -65,11 +90,13 @@ class Windows:
                 raise ValueError(f"windows.{name} = {v!r}; allowed: integer 1..100 (samples)")
 
 
-@dataclass
-class LabTrial:
-    """One measured trial as the lab uses it (SI units; velocity + when the load rises)."""
-    name: str
-    mode: str
+@dataclass(frozen=True)
+class Condition:
+    """What determines a trial's model prediction (SI units): the one definition of a
+    trial's condition in the lab (``LabTrial.condition``; ``simulate`` simulates each
+    distinct condition once). ``duration_s`` is the length the model must simulate to
+    cover the analysis window, not the record length."""
+    mode: Mode
     load_kg: float | None
     length_m: float
     stim_on_s: float
@@ -77,6 +104,29 @@ class LabTrial:
     stim_level: float
     release_s: float | None
     duration_s: float
+    transducer_compliance_m_per_N: float | None
+
+    def __post_init__(self):
+        object.__setattr__(self, "mode", Mode(self.mode))
+
+    @property
+    def plan(self) -> TrialPlan:
+        return TrialPlan(self.stim_on_s, self.stim_duration_s,
+                         self.release_s if self.mode is Mode.QUICK_RELEASE else None,
+                         self.duration_s, self.stim_level)
+
+
+@dataclass
+class LabTrial:
+    """One measured trial as the lab uses it (SI units; velocity + when the load rises).
+
+    An *observation* of the fit (see the module docstring): ``condition`` says what to
+    simulate, ``channel`` which noise it carries, ``model_minus_data`` compares a
+    prediction with the measurement at ``residual_index``.
+    """
+    name: str
+    condition: Condition
+    record_duration_s: float
     time_s: np.ndarray
     stim: np.ndarray
     sample_rate_hz: float
@@ -84,77 +134,103 @@ class LabTrial:
     velocity_m_per_s: np.ndarray | None = None
     acceleration_m_per_s2: np.ndarray | None = None
     force_N: np.ndarray | None = None
-    sigma_position_m: float = float("nan")
+    sigma_position_m: float = float("nan")     # noise SD used by the fit (set by the lab)
     sigma_force_N: float = float("nan")
     sigma_velocity_m_per_s: float = float("nan")
-    transducer_compliance_m_per_N: float | None = None
+    noise_floor: float = float("nan")          # the instrument metadata's noise SD (a floor)
     encoder_resolution_m: float = 5e-6
     window: tuple[float, float] = (0.0, 0.0)
     residual_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     smoothing: dict = field(default_factory=dict)
 
+    # the condition's fields, read-only (one definition: ``Condition``)
+    mode = property(lambda self: self.condition.mode)
+    load_kg = property(lambda self: self.condition.load_kg)
+    length_m = property(lambda self: self.condition.length_m)
+    stim_on_s = property(lambda self: self.condition.stim_on_s)
+    stim_duration_s = property(lambda self: self.condition.stim_duration_s)
+    stim_level = property(lambda self: self.condition.stim_level)
+    release_s = property(lambda self: self.condition.release_s)
+    transducer_compliance_m_per_N = property(lambda self: self.condition.transducer_compliance_m_per_N)
+
+    @property
+    def duration_s(self) -> float:
+        return self.record_duration_s
+
     @property
     def group(self) -> str:
         """Leave-one-out group: one load (both modes) or one isometric length."""
-        if self.mode == "isometric":
+        if self.mode is Mode.ISOMETRIC:
             return f"length {self.length_m * 1e3:.2f} mm"
         return f"load {self.load_kg * 1e3:.0f} g"
 
     @property
     def label(self) -> str:
-        if self.mode == "isometric":
+        if self.mode is Mode.ISOMETRIC:
             return f"isometric {self.length_m * 1e3:.2f} mm"
-        return f"{self.mode} {self.load_kg * 1e3:.0f} g"
+        return f"{self.mode.value} {self.load_kg * 1e3:.0f} g"
+
+    @property
+    def channel(self) -> str:
+        """Noise channel of the fitted signal: 'force' (transducer) or 'position' (encoder)."""
+        return "force" if self.mode is Mode.ISOMETRIC else "position"
 
     @property
     def measured(self) -> np.ndarray:
         """The measured signal the fit compares: force (isometric) or position."""
-        return self.force_N if self.mode == "isometric" else self.position_m
+        return self.force_N if self.mode is Mode.ISOMETRIC else self.position_m
 
     @property
     def sigma(self) -> float:
-        return self.sigma_force_N if self.mode == "isometric" else self.sigma_position_m
+        return self.sigma_force_N if self.mode is Mode.ISOMETRIC else self.sigma_position_m
+
+    @sigma.setter
+    def sigma(self, value: float) -> None:
+        if self.mode is Mode.ISOMETRIC:
+            self.sigma_force_N = float(value)
+        else:
+            self.sigma_position_m = float(value)
+
+    @property
+    def n_residuals(self) -> int:
+        return int(self.residual_index.size)
+
+    def model_minus_data(self, pred) -> np.ndarray:
+        """Model minus measurement at the residual samples (channel units: N or m)."""
+        model = pred.measured(self.mode)
+        idx = self.residual_index
+        return model[np.minimum(idx, model.size - 1)] - self.measured[idx]
 
     @property
     def motion_start_s(self) -> float:
         """Instant from which the load may move: stimulation onset or release."""
-        return self.release_s if self.mode == "quick_release" else self.stim_on_s
+        return self.release_s if self.mode is Mode.QUICK_RELEASE else self.stim_on_s
 
     @property
     def sim_duration_s(self) -> float:
         """Record length the model must simulate to cover the window (s)."""
-        return min(self.duration_s, self.window[1] + 2.0 / self.sample_rate_hz)
+        return self.condition.duration_s
 
 
 # ---- smoothing ----------------------------------------------------------------------
-def _savgol_fallback(x: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
-    """Quintic Savitzky-Golay, 41 samples (passband >> 30 Hz): used only when the
-    analysis package is missing or fails on a record."""
-    from scipy.signal import savgol_filter
-    w = 41 if x.size >= 41 else max(7, (x.size // 2) * 2 - 1)
-    if x.size < w:
-        return np.gradient(x) * fs, np.zeros_like(x)
-    v = savgol_filter(x, w, 5, deriv=1, delta=1.0 / fs, mode="interp")
-    a = savgol_filter(x, w, 5, deriv=2, delta=1.0 / fs, mode="interp")
-    return v, a
-
-
 SMOOTHER = "hill_rig_ros.analysis.smoothing.smooth_encoder"
 
 
 def smooth_position(position_m: np.ndarray, sample_rate_hz: float, resolution_m: float,
                     start_index: int = 0, onset_s: float | None = None,
-                    lam: float | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+                    lam: float | None = None, extra_noise_sd_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, dict]:
     """Velocity (m/s) and acceleration (m/s^2) of an encoder position record.
 
-    The offline smoother of ``hill_rig_ros.analysis.smoothing`` (penalised spline, lam
-    by UBRE from the quantisation SD, onset located between samples) runs on the record
-    from ``start_index`` (stimulation onset or release: the load provably rests before);
+    The offline smoother of ``hill_rig_ros.analysis.smoothing`` (penalised spline,
+    adaptive smoothing from the noise SD: quantisation SD in quadrature with
+    ``extra_noise_sd_m``, onset located between samples) runs on the record from
+    ``start_index`` (stimulation onset or release: the load provably rests before);
     ``onset_s`` passes a known onset (the release instant), ``lam`` a fixed smoothing.
     Samples before ``start_index`` are zero. Returns (velocity, acceleration, info) with
-    info = {"method", "lam", "onset_s"}; the method is a quintic Savitzky-Golay filter
-    when the analysis package is missing or fails on the record (info says so).
+    info = {"method", "lam", "onset_s"}. A record the smoother refuses raises (its
+    error names the problem); there is no silent fallback.
     """
+    from ..analysis.smoothing import smooth_encoder
     x = np.asarray(position_m, dtype=float)
     v = np.zeros_like(x)
     a = np.zeros_like(x)
@@ -163,22 +239,22 @@ def smooth_position(position_m: np.ndarray, sample_rate_hz: float, resolution_m:
     if seg.size < 8:
         return v, a, info
     t0 = start_index / sample_rate_hz
-    try:
-        from ..analysis.smoothing import smooth_encoder
-        kw = {}
-        if onset_s is not None:
-            kw["onset_s"] = float(onset_s)
-        if lam is not None:
-            kw["lam"] = float(lam)
-        out = smooth_encoder(seg, sample_rate_hz, resolution_m, t0_s=t0, **kw)
-        vs, as_ = np.asarray(out.velocity_m_per_s, float), np.asarray(out.acceleration_m_per_s2, float)
-        segs = list(getattr(out, "segments", ()))
-        first = segs[0] if segs else None
-        info = {"method": SMOOTHER + (f" ({getattr(first, 'method', '')})" if first is not None else ""),
-                "lam": getattr(first, "lam", None), "onset_s": getattr(first, "onset_s", None)}
-    except Exception as exc:  # noqa: BLE001 - ImportError, or a record the spline cannot take
-        vs, as_ = _savgol_fallback(seg, sample_rate_hz)
-        info = {"method": f"savgol-fallback ({type(exc).__name__}: {exc})", "lam": None, "onset_s": None}
+    kw = {}
+    if onset_s is not None:
+        kw["onset_s"] = float(onset_s)
+    if lam is not None:
+        kw["lam"] = float(lam)
+    if extra_noise_sd_m > 0:
+        # noise beyond quantisation: runs of equal readings inside the motion are not
+        # rest, and the smoother's onset search between samples failed on such records
+        # (a Cholesky factor not positive definite): onsets at the last rest sample
+        kw.update(extra_noise_sd_m=float(extra_noise_sd_m), locate_onset=False, min_rest_samples=25)
+    out = smooth_encoder(seg, sample_rate_hz, resolution_m, t0_s=t0, **kw)
+    vs, as_ = np.asarray(out.velocity_m_per_s, float), np.asarray(out.acceleration_m_per_s2, float)
+    segs = list(getattr(out, "segments", ()))
+    first = segs[0] if segs else None
+    info = {"method": SMOOTHER + (f" ({getattr(first, 'method', '')})" if first is not None else ""),
+            "lam": getattr(first, "lam", None), "onset_s": getattr(first, "onset_s", None)}
     v[start_index:] = vs
     a[start_index:] = as_
     return v, a, info
@@ -206,8 +282,16 @@ def _protocol_from_trial(tr) -> tuple[float, float, float]:
 
 
 def load_dataset(directory: str | Path, windows: Windows | None = None,
-                 g_m_per_s2: float = 9.81) -> list[LabTrial]:
-    """Read a dataset directory into LabTrials (no simulation block, no true states)."""
+                 g_m_per_s2: float = 9.81, noise_from_data: bool = True) -> list[LabTrial]:
+    """Read a dataset directory into LabTrials (no simulation block, no true states).
+
+    Noise SDs: each channel's SD is estimated from the data themselves
+    (``noise.channel_noise``: white-noise SD from 4th differences, pooled over the
+    channel's trials), with the instrument metadata's SD (quantisation r/sqrt(12);
+    transducer noise (+) ADC step/sqrt(12)) as a floor. ``noise_from_data=False`` uses
+    the metadata alone.
+    """
+    from .noise import channel_noise
     windows = windows or Windows()
     raw = read_dataset(directory)  # hides "simulation" and the state columns by default
     if not raw:
@@ -220,60 +304,68 @@ def load_dataset(directory: str | Path, windows: Windows | None = None,
         on, dur, level = _protocol_from_trial(tr)
         ft = tr.meta["force_transducer"]
         res_m = tr.resolution_m
-        lt = LabTrial(
-            name=tr.name, mode=tr.mode, load_kg=tr.load_kg, length_m=float(tr.mtc_length_m),
-            stim_on_s=on, stim_duration_s=dur, stim_level=level,
-            release_s=tr.release_time_s, duration_s=tr.duration_s,
-            time_s=np.asarray(tr.time_s, float), stim=np.asarray(tr.stim, float),
-            sample_rate_hz=fs, encoder_resolution_m=res_m,
-            transducer_compliance_m_per_N=float(ft["compliance_m_per_N"]))
-        if tr.mode == "isometric":
+        mode = Mode(tr.mode)
+        release = tr.release_time_s
+        if mode is Mode.QUICK_RELEASE and release is None:
+            raise ValueError(f"trial {tr.name!r}: quick_release without release_time_s")
+        t_end = float(np.asarray(tr.time_s)[-1])
+        if mode is Mode.ISOMETRIC:
+            window = (0.0, min(t_end, on + dur + windows.isometric_after_stim_s))
+        elif mode is Mode.CONCENTRIC:
+            window = (on, min(t_end, on + windows.concentric_s))
+        else:
+            window = (release, min(t_end, release + windows.quick_release_s))
+        sim_dur = round(min(tr.duration_s, window[1] + 2.0 / fs), 6)
+        cond = Condition(mode, None if tr.load_kg is None else round(float(tr.load_kg), 9),
+                         round(float(tr.mtc_length_m), 9), round(on, 6), round(dur, 6), round(level, 9),
+                         None if release is None else round(float(release), 6), sim_dur,
+                         float(ft["compliance_m_per_N"]))
+        lt = LabTrial(name=tr.name, condition=cond, record_duration_s=float(tr.duration_s),
+                      time_s=np.asarray(tr.time_s, float), stim=np.asarray(tr.stim, float),
+                      sample_rate_hz=fs, encoder_resolution_m=res_m, window=window)
+        if mode is Mode.ISOMETRIC:
             f = tr.force_N
             if f is None or np.isnan(f).all():
                 raise ValueError(f"trial {tr.name!r}: isometric trial without force readings")
             lt.force_N = np.asarray(f, float)
-            lt.sigma_force_N = math.sqrt(ft["noise_sd_N"] ** 2 + ft["resolution_N"] ** 2 / 12.0)
-            t1 = min(float(lt.time_s[-1]), lt.stim_on_s + lt.stim_duration_s + windows.isometric_after_stim_s)
-            lt.window = (0.0, t1)
-            idx = np.arange(0, int(round(t1 * fs)) + 1, windows.isometric_stride)
+            lt.noise_floor = math.sqrt(ft["noise_sd_N"] ** 2 + ft["resolution_N"] ** 2 / 12.0)
+            idx = np.arange(0, int(round(window[1] * fs)) + 1, windows.isometric_stride)
             lt.residual_index = idx[~np.isnan(lt.force_N[idx])]
         else:
             lt.position_m = tr.position_m.astype(float)
-            lt.sigma_position_m = res_m / math.sqrt(12.0)
-            start = int(round(lt.motion_start_s * fs))
-            lt.velocity_m_per_s, lt.acceleration_m_per_s2, lt.smoothing = smooth_position(
-                lt.position_m, fs, res_m, start_index=start,
-                onset_s=lt.release_s if tr.mode == "quick_release" else None)
-            if tr.mode == "concentric":
-                t1 = lt.stim_on_s + windows.concentric_s
-            else:
-                if lt.release_s is None:
-                    raise ValueError(f"trial {tr.name!r}: quick_release without release_time_s")
-                t1 = lt.release_s + windows.quick_release_s
-            t1 = min(t1, float(lt.time_s[-1]))
-            lt.window = (lt.motion_start_s, t1)
-            k0 = int(round(lt.window[0] * fs))
-            k1 = int(round(t1 * fs))
+            lt.noise_floor = res_m / math.sqrt(12.0)
+            k0 = int(round(window[0] * fs))
+            k1 = int(round(window[1] * fs))
             lt.residual_index = np.arange(k0, k1 + 1, windows.position_stride)
-            # velocity noise of the smoother, for feature SDs
-            lt.sigma_velocity_m_per_s = _velocity_noise(lt)
+        lt.sigma = lt.noise_floor
         out.append(lt)
+    if noise_from_data:
+        for ch, est in channel_noise(out).items():
+            for lt in out:
+                if lt.channel == ch:
+                    lt.sigma = max(lt.noise_floor, est.sd)
+    for lt in out:
+        if lt.mode is not Mode.ISOMETRIC:
+            extra = math.sqrt(max(lt.sigma ** 2 - lt.noise_floor ** 2, 0.0))
+            start = int(round(lt.motion_start_s * lt.sample_rate_hz))
+            lt.velocity_m_per_s, lt.acceleration_m_per_s2, lt.smoothing = smooth_position(
+                lt.position_m, lt.sample_rate_hz, lt.encoder_resolution_m, start_index=start,
+                onset_s=lt.release_s if lt.mode is Mode.QUICK_RELEASE else None, extra_noise_sd_m=extra)
+            # velocity noise of the smoother, for feature SDs
+            lt.sigma_velocity_m_per_s = _velocity_noise(lt, extra)
     return out
 
 
-def _velocity_noise(lt: LabTrial) -> float:
-    """Smoothed-velocity noise SD (m/s): white noise of the encoder's quantisation SD
-    pushed through the same smoother (seeded, mid-record SD)."""
+def _velocity_noise(lt: LabTrial, extra_noise_sd_m: float = 0.0) -> float:
+    """Smoothed-velocity noise SD (m/s): white noise of the position noise SD pushed
+    through the same smoother (seeded, mid-record SD)."""
+    from ..analysis.smoothing import smooth_encoder
     n = int(lt.residual_index[-1] - lt.residual_index[0]) + 1
     if n < 50:
         return float("nan")
     rng = np.random.default_rng(12345)
     noise = rng.normal(0.0, lt.sigma_position_m, n)
-    try:
-        from ..analysis.smoothing import smooth_encoder
-        v = np.asarray(smooth_encoder(noise, lt.sample_rate_hz, lt.encoder_resolution_m,
-                                      start="free").velocity_m_per_s)
-    except Exception:  # noqa: BLE001 - analysis package missing or failing
-        v, _ = _savgol_fallback(noise, lt.sample_rate_hz)
+    v = np.asarray(smooth_encoder(noise, lt.sample_rate_hz, lt.encoder_resolution_m, start="free",
+                                  extra_noise_sd_m=extra_noise_sd_m).velocity_m_per_s)
     m = n // 10
     return float(np.std(v[m:n - m]))

@@ -244,8 +244,10 @@ def compare(trials: Sequence[LabTrial], fitres: FitResult, extended: FitResult |
     for i, t in enumerate(trials):
         c = pr.trial_condition[i]
         df = trial_features(t)
-        mf = model_features(t, preds[c])
-        ef = model_features(t, ext_preds[c]) if ext_preds is not None else None
+        # with the trial's own nuisances (transducer offset, F_max factor) applied
+        mf = model_features(t, fitres.problem.corrected_prediction(i, preds[c]))
+        ef = (model_features(t, extended.problem.corrected_prediction(i, ext_preds[c]))
+              if ext_preds is not None else None)
         init = None if mf.oscillation is None else (mf.oscillation.frequency_hz, mf.oscillation.damping_ratio)
         mc = [model_features(t, d[c], init, smooth=False) for d in draws]
         data_f[t.name] = df

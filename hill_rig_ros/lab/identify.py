@@ -25,6 +25,7 @@ effect), and the SEE linear-part check names combinations that act only above th
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -41,14 +42,61 @@ from .mechanisms import (
 )
 from .simulate import Prediction, Predictor
 
-__all__ = ["FitProblem", "FitResult", "ParameterEstimate", "fit", "print_progress"]
+__all__ = ["FitProblem", "FitResult", "ParameterEstimate", "NuisanceOptions", "fit", "print_progress"]
 
 FD_STEP = 2e-4  # forward-difference step in normalised coordinates (z in [0, 1])
 
 
 def print_progress(msg: str) -> None:
-    """Default progress sink for long fits: one line on stderr."""
+    """Progress sink printing one line per stage on stderr (``api.analyze(progress=...)``;
+    ``progress="bar"`` draws a bar instead)."""
     print(msg, file=sys.stderr, flush=True)
+
+
+@dataclass(frozen=True)
+class NuisanceOptions:
+    """Which nuisances are fitted with every model (docs/model-lab.md, "Nuisances").
+
+    ``extra_mass``: a moving mass added to every recorded load (0-20 g); ``delay``: an
+    electromechanical delay after the recorded stimulation (0-10 ms); ``lengths``:
+    l_SEE,0 and l_CE,opt within +-3 % / +-5 % of the parameter file; ``force_offsets``:
+    one transducer offset per isometric trial (profiled out, no prior); ``fmax_variability``:
+    one F_max factor per trial (profiled out, linearised, Gaussian prior of SD
+    ``fmax_sd`` relative: the data determine it where a condition is repeated).
+    """
+    extra_mass: bool = True
+    delay: bool = True
+    lengths: bool = True
+    force_offsets: bool = True
+    fmax_variability: bool = True
+    fmax_sd: float = 0.03
+
+    def __post_init__(self):
+        if not (0.0 < self.fmax_sd <= 0.5):
+            raise ValueError(f"nuisance fmax_sd = {self.fmax_sd!r}; allowed: 0 < fmax_sd <= 0.5 (relative)")
+
+    @classmethod
+    def off(cls) -> "NuisanceOptions":
+        return cls(False, False, False, False, False)
+
+    def free_specs(self, config) -> list[ParameterSpec]:
+        """The nuisances that are ordinary free parameters (mass, delay, lengths)."""
+        from .mechanisms import NUISANCE_PARAMETERS, length_nuisance_specs
+        out = []
+        if self.extra_mass:
+            out.append(NUISANCE_PARAMETERS["extra_moving_mass_kg"])
+        if self.delay:
+            out.append(NUISANCE_PARAMETERS["delay_s"])
+        if self.lengths:
+            out += length_nuisance_specs(config)
+        return out
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+#: relative F_max step for the per-trial F_max sensitivity
+FMAX_STEP = 1e-3
 
 
 @dataclass
@@ -77,8 +125,9 @@ class FitProblem:
     """
 
     def __init__(self, predictor: Predictor, spec0: ModelSpec, free: Sequence[ParameterSpec],
-                 fit_trials: Sequence[int] | None = None, progress: Callable[[str], None] | None = None,
-                 label: str = "fit"):
+                 fit_trials: Sequence[int] | None = None, progress=None,
+                 label: str = "fit", nuisance: NuisanceOptions | None = None,
+                 sensitivity: dict[int, np.ndarray] | None = None):
         self.predictor = predictor
         self.trials: list[LabTrial] = predictor.trials
         self.spec0 = spec0
@@ -90,6 +139,10 @@ class FitProblem:
         self.conditions = predictor.conditions_for(self.fit_trials)
         self.progress = progress
         self.label = label
+        self.nuisance = nuisance if nuisance is not None else NuisanceOptions.off()
+        # per-trial F_max sensitivity (noise units per relative F_max change), computed
+        # at the start point on first use, or shared from another problem
+        self._sens = sensitivity
         self.n_fun = 0
         self.n_jac = 0
         self._t0 = time.perf_counter()
@@ -99,7 +152,7 @@ class FitProblem:
         self.offsets = {}
         n = 0
         for i in self.fit_trials:
-            k = self.trials[i].residual_index.size
+            k = self.trials[i].residual_index.size + self._n_prior_rows(i)
             self.offsets[i] = (n, n + k)
             n += k
         self.n_residuals = n
@@ -146,14 +199,122 @@ class FitProblem:
         return set_values(self.spec0, {p.path: vals[p.name] for p in self.free})
 
     # ---- residuals --------------------------------------------------------------------
-    def trial_residual(self, i: int, pred: Prediction) -> np.ndarray:
+    def _has_offset(self, i: int) -> bool:
+        return self.nuisance.force_offsets and self.trials[i].channel == "force"
+
+    def _has_fmax(self, i: int) -> bool:
+        return self.nuisance.fmax_variability and hasattr(self.trials[i], "condition")
+
+    def _n_prior_rows(self, i: int) -> int:
+        return 1 if self._has_fmax(i) else 0
+
+    def raw_residual(self, i: int, pred: Prediction) -> np.ndarray:
+        """(model - data) / sigma at the trial's residual samples, no nuisances."""
         t = self.trials[i]
-        idx = t.residual_index
         if not pred.ok:
-            return np.full(idx.size, 1e4)
-        model = pred.measured(t.mode)
-        m = model[np.minimum(idx, model.size - 1)]
-        return (m - t.measured[idx]) / t.sigma
+            return np.full(t.residual_index.size, 1e4)
+        r = t.model_minus_data(pred) / t.sigma
+        # a point the model does not reach (e.g. a curve beyond a late lift-off) is a miss
+        return np.where(np.isfinite(r), r, 1e4)
+
+    @property
+    def sensitivity(self) -> dict[int, np.ndarray]:
+        """Per trial: d(raw residual)/d(relative F_max), at the problem's start point."""
+        if self._sens is None:
+            self._sens = {}
+            if self.nuisance.fmax_variability:
+                z0 = self.start_z()
+                s0 = self.spec_at(z0)
+                fm = get_value(s0, "muscle.F_max_N")
+                s1 = set_values(s0, {"muscle.F_max_N": fm * (1.0 + FMAX_STEP)})
+                p0, p1 = self.predictor.predict_many([s0, s1], self.conditions)
+                for i in self.fit_trials:
+                    c = self.predictor.trial_condition[i]
+                    if p0[c].ok and p1[c].ok:
+                        self._sens[i] = (self.raw_residual(i, p1[c]) - self.raw_residual(i, p0[c])) / FMAX_STEP
+        return self._sens
+
+    def profile(self, i: int, e: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
+        """Trial residual with its per-trial nuisances profiled out.
+
+        Design columns: a constant (transducer offset, isometric, no prior) and the F_max
+        sensitivity g (F_max factor delta, prior SD fmax_sd). Minimises
+        |e + A x|^2 + x' L x over x and returns [e + A x*, sqrt(L) x*] (a residual vector
+        whose sum of squares is that minimum) and x* in SI terms."""
+        cols, prior, names = [], [], []
+        if self._has_offset(i):
+            cols.append(np.ones(e.size))
+            prior.append(0.0)
+            names.append("offset")
+        g = self.sensitivity.get(i) if self._has_fmax(i) else None
+        if self._has_fmax(i):
+            cols.append(np.zeros(e.size) if g is None else g)
+            prior.append(1.0 / self.nuisance.fmax_sd ** 2)
+            names.append("fmax")
+        if not cols:
+            return e, {}
+        A = np.column_stack(cols)
+        L = np.diag(prior)
+        H = A.T @ A + L + 1e-12 * np.eye(len(cols))
+        x = -np.linalg.solve(H, A.T @ e)
+        out = e + A @ x
+        info = {}
+        if "offset" in names:
+            # data - model = offset: x (noise units) times sigma
+            info["offset_N"] = float(x[names.index("offset")] * self.trials[i].sigma)
+        if "fmax" in names:
+            info["fmax_factor"] = float(1.0 + x[names.index("fmax")])
+            out = np.concatenate([out, [math.sqrt(prior[names.index("fmax")]) * x[names.index("fmax")]]])
+        return out, info
+
+    def trial_residual(self, i: int, pred: Prediction) -> np.ndarray:
+        """The trial's residual in noise units, per-trial nuisances profiled out."""
+        e = self.raw_residual(i, pred)
+        if not pred.ok:
+            return np.concatenate([e, np.full(self._n_prior_rows(i), 1e4)])
+        return self.profile(i, e)[0]
+
+    def trial_nuisances(self, preds: dict[int, Prediction]) -> dict[str, dict[str, float]]:
+        """Per trial name: the profiled per-trial nuisances at ``preds``."""
+        out = {}
+        for i in self.fit_trials:
+            p = preds[self.predictor.trial_condition[i]]
+            if p.ok:
+                info = self.profile(i, self.raw_residual(i, p))[1]
+                if info:
+                    out[self.trials[i].name] = info
+        return out
+
+    def corrected_prediction(self, i: int, pred: Prediction) -> Prediction:
+        """``pred`` with trial i's profiled per-trial nuisances added to its measured signal
+        (transducer offset, F_max factor times the F_max sensitivity), interpolated over the
+        record from the residual samples: what the model predicts for that trial."""
+        if not pred.ok or i not in self.offsets:
+            return pred
+        t = self.trials[i]
+        e = self.raw_residual(i, pred)
+        prof, _ = self.profile(i, e)
+        corr = (prof[:e.size] - e) * t.sigma          # channel units at the residual samples
+        if not np.any(corr):
+            return pred
+        idx = t.residual_index
+        k = np.arange(pred.time_s.size)
+        full = np.interp(k, idx, corr)
+        if t.mode != "isometric":
+            full[k < idx[0]] = 0.0                     # the load rests before its window
+            # the factor moves the lift-off too: let the smoother locate it (lift-off None)
+            return dataclasses.replace(pred, height_m=pred.height_m + full,
+                                       lift_off_time_s=None if t.mode == "concentric" else pred.lift_off_time_s)
+        return dataclasses.replace(pred, force_N=pred.force_N + full)
+
+    def data_residual_rows(self, trials: Sequence[int] | None = None) -> np.ndarray:
+        """Indices (into residual_from's vector) of the data rows (not the prior rows)."""
+        trials = self.fit_trials if trials is None else trials
+        parts = []
+        for i in trials:
+            a, _ = self.offsets[i]
+            parts.append(np.arange(a, a + self.trials[i].residual_index.size))
+        return np.concatenate(parts) if parts else np.zeros(0, int)
 
     def residual_from(self, preds: dict[int, Prediction], trials: Sequence[int] | None = None) -> np.ndarray:
         trials = self.fit_trials if trials is None else trials
@@ -203,8 +364,7 @@ class FitProblem:
         r = self._cache[1]
         self.n_fun += 1
         if self.progress is not None:
-            self.progress(f"[{self.label}] eval {self.n_fun:3d}  cost/N = {float(r @ r) / max(r.size, 1):.6g}"
-                          f"  ({time.perf_counter() - self._t0:.1f} s)")
+            self.progress.tick()
         return r
 
     def jacobian(self, z: np.ndarray, columns: Sequence[int] | None = None) -> np.ndarray:
@@ -225,6 +385,8 @@ class FitProblem:
         for c, (p, h) in enumerate(zip(preds, steps)):
             J[:, c] = (self.residual_from(p) - r0) / h
         self.n_jac += 1
+        if self.progress is not None:
+            self.progress.tick()
         return J
 
     # ---- rows of a subset of trials ----------------------------------------------------
@@ -250,6 +412,29 @@ class FitResult:
     message: str
     predictions: dict[int, Prediction] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    trial_nuisances: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    @property
+    def n_data(self) -> int:
+        """Number of data residuals (without the per-trial prior rows)."""
+        return int(self.problem.data_residual_rows().size)
+
+    def channel_residuals(self, trials: Sequence[int] | None = None) -> list[tuple[str, np.ndarray, float]]:
+        """(channel, profiled residual in channel units, sigma) per trial of the fit."""
+        prob = self.problem
+        out = []
+        for i in (prob.fit_trials if trials is None else trials):
+            a, _ = prob.offsets[i]
+            t = prob.trials[i]
+            n = t.residual_index.size
+            out.append((t.channel, self.residual[a:a + n] * t.sigma, t.sigma))
+        return out
+
+    def goodness(self, tolerance: float = 0.5):
+        """Per channel: chi^2 per residual against the noise SD, autocorrelation, bound
+        (``noise.channel_fit``)."""
+        from .noise import channel_fit
+        return channel_fit(self.channel_residuals(), tolerance)
 
     @property
     def sds(self) -> dict[str, float]:
@@ -273,10 +458,26 @@ def _covariance(J: np.ndarray, r: np.ndarray, n_par: int) -> tuple[np.ndarray, f
     return cov, s2
 
 
+def autocorrelation_inflation(problem: FitProblem, r: np.ndarray) -> float:
+    """N / N_eff of the data residuals (>= 1): the variance inflation for residuals that
+    are not independent (``noise.effective_n`` per trial)."""
+    from .noise import effective_n
+    n, ne = 0, 0.0
+    for i in problem.fit_trials:
+        a, _ = problem.offsets[i]
+        rr = r[a:a + problem.trials[i].residual_index.size]
+        n += rr.size
+        ne += effective_n(rr)
+    return max(n / ne, 1.0) if ne > 0 else 1.0
+
+
 def assess(problem: FitProblem, z: np.ndarray, J: np.ndarray, r: np.ndarray, preds: dict[int, Prediction],
            sd_limit: float = 0.1) -> tuple[np.ndarray, dict[str, ParameterEstimate], list[str]]:
-    """Covariance (SI units) and identifiability verdict of each free parameter."""
+    """Covariance (SI units) and identifiability verdict of each free parameter.
+
+    Gauss-Newton s^2 (J'J)^-1 inflated by N / N_eff for autocorrelated residuals."""
     cov_z, s2 = _covariance(J, r, len(problem.free))
+    cov_z = cov_z * autocorrelation_inflation(problem, r)
     D = problem.dvalue_dz(z)
     cov = cov_z * np.outer(D, D)
     values = problem.values_of(z)
@@ -346,7 +547,7 @@ def fit(problem: FitProblem, z0: np.ndarray | None = None, max_nfev: int = 60,
         cov, est, warns = np.full((len(z), len(z)), np.nan), {}, []
     return FitResult(problem, z, problem.values_of(z), problem.spec_at(z), r, np.asarray(J), cov, est,
                      float(r @ r) / max(r.size, 1), problem.n_fun - n0[0], problem.n_jac - n0[1],
-                     time.perf_counter() - t0, message, preds, warns)
+                     time.perf_counter() - t0, message, preds, warns, problem.trial_nuisances(preds))
 
 
 def free_specs(names: Sequence[str] | None) -> list[ParameterSpec]:

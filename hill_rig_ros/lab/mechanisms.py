@@ -27,17 +27,30 @@ from ..model import Activation, Config, Extensions, Variant
 __all__ = [
     "ParameterSpec", "BASE_PARAMETERS", "DEFAULT_FREE", "SEE_LINEAR_PART", "SCREEN_BASE", "ModelSpec",
     "MechanismParameter", "Mechanism", "MECHANISMS", "NONE", "mechanism_names",
-    "base_spec", "get_value", "set_values", "parameter_spec",
+    "base_spec", "get_value", "set_values", "parameter_spec", "Nuisance", "NUISANCE_PARAMETERS",
+    "LENGTH_NUISANCES", "length_nuisance_specs",
 ]
 
 
 # ---- model specification ----------------------------------------------------------------
 @dataclass(frozen=True)
+class Nuisance:
+    """Rig quantities nobody wrote down, applied by the lab's simulate layer (not the
+    core): ``extra_moving_mass_kg`` is added to every recorded load (reel and wire;
+    weight and inertia); ``delay_s`` is the electromechanical delay between the
+    recorded stimulation and the muscle (the prediction is shifted by it)."""
+    extra_moving_mass_kg: float = 0.0
+    delay_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class ModelSpec:
-    """What the core simulates: parameters, damping variant and extensions."""
+    """What the core simulates: parameters, damping variant, extensions, and the
+    lab's nuisances (``Nuisance``)."""
     config: Config
     variant: Variant = Variant.NONE
     extensions: Extensions = Extensions()
+    nuisance: Nuisance = Nuisance()
 
 
 def base_spec(config: Config) -> ModelSpec:
@@ -45,7 +58,7 @@ def base_spec(config: Config) -> ModelSpec:
     return ModelSpec(config, Variant.NONE, Extensions())
 
 
-_SECTIONS = ("muscle", "rig", "hatze", "extensions")
+_SECTIONS = ("muscle", "rig", "hatze", "extensions", "nuisance")
 
 
 def _split(path: str) -> tuple[str, str]:
@@ -59,7 +72,8 @@ def _split(path: str) -> tuple[str, str]:
 def get_value(spec: ModelSpec, path: str) -> float:
     """Current value of a parameter of ``spec`` (SI units)."""
     sec, name = _split(path)
-    obj = spec.extensions if sec == "extensions" else getattr(spec.config, sec)
+    obj = (spec.extensions if sec == "extensions" else spec.nuisance if sec == "nuisance"
+           else getattr(spec.config, sec))
     if not hasattr(obj, name):
         raise ValueError(f"unknown parameter {path!r}")
     return float(getattr(obj, name))
@@ -77,12 +91,15 @@ def set_values(spec: ModelSpec, values: Mapping[str, float]) -> ModelSpec:
         groups.setdefault(sec, {})[name] = float(v)
     cfg = spec.config
     ext = spec.extensions
+    nui = spec.nuisance
     for sec, changes in groups.items():
         if sec == "extensions":
             ext = dataclasses.replace(ext, **changes)
+        elif sec == "nuisance":
+            nui = dataclasses.replace(nui, **changes)
         else:
             cfg = dataclasses.replace(cfg, **{sec: dataclasses.replace(getattr(cfg, sec), **changes)})
-    return ModelSpec(cfg, spec.variant, ext)
+    return ModelSpec(cfg, spec.variant, ext, nui)
 
 
 # ---- parameter catalogue ----------------------------------------------------------------
@@ -162,11 +179,35 @@ SCREEN_BASE: tuple[str, ...] = ("F_max_N", "A_rel0", "B_rel0_per_s", "tau_q_s", 
 SEE_LINEAR_PART: tuple[str, ...] = ("dF_SEE0_N", "dU_SEE_nll", "dU_SEE_l")
 
 
+#: Nuisance parameters fitted with every model (docs/model-lab.md, "Nuisances"):
+#: bounds as the issue states them (0-20 g, 0-10 ms).
+NUISANCE_PARAMETERS: dict[str, ParameterSpec] = {p.name: p for p in [
+    _ps("nuisance.extra_moving_mass_kg", "kg", 0.0, 0.02, doc="moving mass not in the recorded load"),
+    _ps("nuisance.delay_s", "s", 0.0, 0.01, doc="electromechanical delay after the recorded stimulation"),
+]}
+
+#: Fixed lengths of the parameter file freed within these relative bounds.
+LENGTH_NUISANCES: dict[str, float] = {"l_SEE0_m": 0.03, "l_CE_opt_m": 0.05}
+
+
+def length_nuisance_specs(config: Config) -> list[ParameterSpec]:
+    """l_SEE,0 and l_CE,opt as free parameters within +-3 % / +-5 % of the file's values."""
+    out = []
+    for name, rel in LENGTH_NUISANCES.items():
+        v = float(getattr(config.muscle, name))
+        base = BASE_PARAMETERS[name]
+        out.append(ParameterSpec(base.path, base.unit, v * (1 - rel), v * (1 + rel), False,
+                                 f"{base.doc}, within {100 * rel:.0f} % of the parameter file"))
+    return out
+
+
 def parameter_spec(name: str) -> ParameterSpec:
-    """ParameterSpec of a base or mechanism parameter by short name or dotted path."""
+    """ParameterSpec of a base, nuisance or mechanism parameter by short name or dotted path."""
     short = name.split(".", 1)[1] if "." in name else name
     if short in BASE_PARAMETERS:
         return BASE_PARAMETERS[short]
+    if short in NUISANCE_PARAMETERS:
+        return NUISANCE_PARAMETERS[short]
     for mech in MECHANISMS.values():
         for p in mech.parameters:
             if p.spec.name == short:
@@ -232,7 +273,8 @@ class Mechanism:
         """``spec`` with this mechanism switched on (parameters from ``values``, by short
         name or path, else the spec's current values)."""
         ext = dataclasses.replace(spec.extensions, **dict(self.extensions))
-        out = ModelSpec(spec.config, self.variant if self.variant is not Variant.NONE else spec.variant, ext)
+        out = ModelSpec(spec.config, self.variant if self.variant is not Variant.NONE else spec.variant, ext,
+                        spec.nuisance)
         if values:
             paths = {}
             for p in self.parameters:

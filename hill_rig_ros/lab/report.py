@@ -12,6 +12,9 @@ Figures, as the paper shows them:
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Sequence
 
@@ -243,12 +246,36 @@ def _fmt(v, digits=4):
 
 def write_report(report_dir, result: dict, trials: Sequence[LabTrial], predictor, base_fit, ext_fit,
                  ranking, data_f, ablated=None) -> Path:
-    """Write REPORT_DIR/report.md and its figures; returns the Markdown path."""
-    out = Path(report_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    """Write REPORT_DIR/report.md and its figures; returns the Markdown path.
+
+    The folder is built under a temporary sibling name and renamed into place when
+    complete (an existing REPORT_DIR is replaced only then), so a run killed midway
+    leaves no report that looks complete."""
+    final = Path(report_dir)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+    try:
+        _write_report(tmp, result, trials, predictor, base_fit, ext_fit, ranking, data_f, ablated)
+        for f in tmp.iterdir():
+            with open(f, "rb") as fh:
+                os.fsync(fh.fileno())
+        old = None
+        if final.exists():
+            old = final.parent / f".{final.name}.old-{os.getpid()}"
+            os.replace(final, old)
+        os.replace(tmp, final)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final / "report.md"
+
+
+def _write_report(out: Path, result: dict, trials, predictor, base_fit, ext_fit, ranking, data_f, ablated) -> Path:
     pb = _preds(predictor, base_fit)
     pe = _preds(predictor, ext_fit)
-    ext_name = result["cause"] if result["cause"] != "none" else None
+    ext_name = result["cause"] if result["cause"] not in ("none", "unexplained") else None
     figs = {}
     if _velocity_figure(out / "velocity_time.png", trials, predictor, pb, pe, ext_name, ablated):
         figs["velocity_time.png"] = True
@@ -261,15 +288,29 @@ def write_report(report_dir, result: dict, trials: Sequence[LabTrial], predictor
     if _gain_figure(out / "gain.png", result):
         figs["gain.png"] = True
     L = [f"# Model lab report: {result['dataset']}", ""]
-    L.append(f"**Cause: `{result['cause']}`** (best scored: `{result['best_scored']}`, margin to the "
-             f"runner-up {_fmt(result['margin'])}, better in {_fmt(result['margin_groups_fraction'], 2)} of "
-             f"the held-out groups). {len(trials)} trials; parameter file `{result['parameter_file']}`; "
-             f"{result['timing']['seconds']} s, {result['timing']['simulations']} simulations.")
+    frac = result["margin_groups_fraction"]
+    frac_txt = "n/a" if frac is None else f"{100 * frac:.0f} %"
+    ef = result.get("explained_fraction")
+    L.append(f"**Cause: `{result['cause']}`** (best scored: `{result['best_scored']}`, best candidate "
+             f"`{result.get('best_candidate')}`, explaining {'n/a' if ef is None else f'{100 * ef:.0f} %'} of the "
+             f"base model's held-out excess misfit; margin to the runner-up {_fmt(result['margin'])}, better in "
+             f"{frac_txt} of the held-out groups). {len(trials)} trials; parameter file "
+             f"`{result['parameter_file']}`; {result['timing']['seconds']} s, "
+             f"{result['timing']['simulations']} simulations.")
     L.append("")
     for n in result["notes"]:
         L.append(f"- {n}")
     for w in result["warnings"]:
         L.append(f"- warning: {w}")
+    gof = result.get("goodness_of_fit") or {}
+    L += ["", "## Goodness of fit (chi^2 per residual against the data's noise SD)", "",
+          "| model | channel | chi^2/N | bound | lag-1 autocorrelation | N_eff | within noise |",
+          "|---|---|---|---|---|---|---|"]
+    for who in ("base", "best_candidate"):
+        for ch, c in (gof.get(who) or {}).items():
+            L.append(f"| {who} | {ch} | {_fmt(c['chi2_per_residual'])} | {_fmt(c['bound'])} | "
+                     f"{_fmt(c['lag1_autocorrelation'], 2)} | {_fmt(c['n_effective'])} | "
+                     f"{'yes' if c['within_noise'] else 'no'} |")
     L += ["", "## What the base model gets wrong", ""]
     L += [f"- {s}" for s in result["findings"]] or ["- nothing beyond the noise"]
     L += ["", "## Ranking (score: held-out cost per residual + penalty; lower is better)", "",
@@ -290,7 +331,9 @@ def write_report(report_dir, result: dict, trials: Sequence[LabTrial], predictor
         for name, fe in g["feature_errors"].items():
             L.append(f"| mean abs error of {name} ({fe['unit']}) | {_fmt(fe['base'])} | {_fmt(fe['extended'])} | |")
     else:
-        L.append("None: the base model explains the data within their noise (cause `none`).")
+        L.append("None: the base model explains the data within their noise (cause `none`)."
+                 if result["cause"] == "none" else
+                 "None: no candidate of the library explains the data within their noise (cause `unexplained`).")
     L += ["", "## Parameters of the final model", "", "| parameter | value | SD | unit | identifiable |",
           "|---|---|---|---|---|"]
     for k, v in result["parameters"].items():

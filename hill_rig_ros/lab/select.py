@@ -40,7 +40,8 @@ from .identify import FitProblem, FitResult, fit
 from .mechanisms import MECHANISMS, NONE, SCREEN_BASE, ModelSpec, ParameterSpec, get_value, parameter_spec
 from .simulate import Prediction, Predictor
 
-__all__ = ["Candidate", "Ranking", "screen", "refine", "loo", "rank", "LooResult"]
+__all__ = ["Candidate", "Ranking", "Verdict", "screen", "refine", "loo", "loo_refit", "rank", "judge",
+           "LooResult"]
 
 
 @dataclass
@@ -50,8 +51,19 @@ class LooResult:
     by_group: dict[str, float]              # group -> held-out cost per residual
     steps: dict[str, np.ndarray]            # group -> refitted normalised parameters
     n: int
-    predictions: dict[str, dict[int, Prediction]] = field(default_factory=dict)  # simulate_loo
+    predictions: dict[str, dict[int, Prediction]] = field(default_factory=dict)  # simulate_loo / loo_refit
     simulated_chi2: float = float("nan")
+    unpredictable: dict[str, list[str]] = field(default_factory=dict)  # group -> parameters frozen at the file
+    refit: bool = False                     # True: real refits and simulations (loo_refit)
+    n_by_group: dict[str, int] = field(default_factory=dict)
+    score_groups: list[str] = field(default_factory=list)
+
+    def score_over(self, groups: Sequence[str]) -> float:
+        """Held-out cost per residual over ``groups`` (residual-weighted)."""
+        if not self.n_by_group:
+            return self.score_chi2
+        n = sum(self.n_by_group[g] for g in groups)
+        return sum(self.by_group[g] * self.n_by_group[g] for g in groups) / max(n, 1)
 
 
 @dataclass
@@ -89,12 +101,16 @@ def _groups(predictor: Predictor, trials: Sequence[int]) -> dict[str, list[int]]
     return out
 
 
+#: nuisances refitted in every screen besides SCREEN_BASE (when they are free)
+SCREEN_NUISANCES = ("extra_moving_mass_kg", "delay_s")
+
+
 def _mech_free(mech, base_free: Sequence[ParameterSpec], coupled_only: bool) -> list[ParameterSpec]:
     own = [p.spec for p in mech.parameters]
     if coupled_only:
-        free_names = {p.name for p in base_free}
-        wanted = [n for n in SCREEN_BASE if n in free_names] + list(mech.coupled)
-        base = [parameter_spec(n) for n in dict.fromkeys(wanted) if n not in mech.ignores]
+        by_name = {p.name: p for p in base_free}
+        wanted = [n for n in SCREEN_BASE + SCREEN_NUISANCES if n in by_name] + list(mech.coupled)
+        base = [by_name.get(n) or parameter_spec(n) for n in dict.fromkeys(wanted) if n not in mech.ignores]
     else:
         base = [p for p in base_free if p.name not in mech.ignores]
     names = {p.name for p in own}
@@ -106,6 +122,8 @@ def screen(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec, base
     """Stage 1: fit each mechanism's own + coupled parameters (cheap)."""
     out = {NONE: Candidate(NONE, 0, screen=base_fit, stage="screen")}
     starts = [base_fit.spec] + ([file_spec] if file_spec is not None else [])
+    nui = base_fit.problem.nuisance
+    sens = base_fit.problem.sensitivity
     for name, mech in MECHANISMS.items():
         free = _mech_free(mech, base_free, coupled_only=True)
         # starting values: the mechanism's own, and "switched off" where it can be
@@ -120,12 +138,13 @@ def screen(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec, base
             best = None
             for combo in combos:
                 s = mech.apply(s_base, dict(zip(mech.parameter_names, combo)))
-                prob = FitProblem(predictor, s, free, label=f"screen {name}")
+                prob = FitProblem(predictor, s, free, label=f"screen {name}", nuisance=nui, sensitivity=sens)
                 r = prob.residual(prob.start_z())
                 c = float(r @ r)
                 if best is None or c < best[0]:
                     best = (c, s)
-            prob = FitProblem(predictor, best[1], free, progress=progress, label=f"screen {name}")
+            prob = FitProblem(predictor, best[1], free, progress=progress, label=f"screen {name}",
+                              nuisance=nui, sensitivity=sens)
             res = fit(prob, max_nfev=max_nfev, assess_result=False)
             if best_res is None or res.cost_per_sample < best_res.cost_per_sample:
                 best_res = res
@@ -154,7 +173,8 @@ def refine(predictor: Predictor, cand: Candidate, base_free: Sequence[ParameterS
         v = get_value(start, p.path)
         if not (p.lower <= v <= p.upper):
             raise ValueError(f"refine {cand.name}: {p.name} = {v!r} outside [{p.lower}, {p.upper}]")
-    prob = FitProblem(predictor, start, free, progress=progress, label=f"refine {cand.name}")
+    nui = cand.best_fit.problem.nuisance
+    prob = FitProblem(predictor, start, free, progress=progress, label=f"refine {cand.name}", nuisance=nui)
     return fit(prob, max_nfev=max_nfev)
 
 
@@ -185,7 +205,7 @@ def loo_linear(prob: FitProblem, z: np.ndarray, r: np.ndarray, J: np.ndarray,
     p = J.shape[1]
     H_all, g_all = J.T @ J, J.T @ r
     total, n_tot = 0.0, 0
-    by_group, steps = {}, {}
+    by_group, steps, n_by = {}, {}, {}
     d_all = np.maximum(np.diag(H_all), 1e-300)
     for g, members in groups.items():
         held = prob.rows(members)
@@ -194,7 +214,9 @@ def loo_linear(prob: FitProblem, z: np.ndarray, r: np.ndarray, J: np.ndarray,
         # parameters the left-out group alone determines (it carries > 95 % of their
         # information) stay at the full fit in this fold: the remaining data say nothing
         # about them, and a prediction with them moved is arbitrary
-        act = np.diag(Hg) >= freeze_below * d_all
+        # (a parameter without visible effect, |J_j|^2 < 1 over its whole range, is never
+        # frozen: it cannot change a prediction either way)
+        act = (np.diag(Hg) >= freeze_below * d_all) | (d_all < 1.0)
         dz = np.zeros(p)
         if act.any():
             H = Hg[np.ix_(act, act)] + ridge * np.eye(int(act.sum()))
@@ -208,10 +230,11 @@ def loo_linear(prob: FitProblem, z: np.ndarray, r: np.ndarray, J: np.ndarray,
             dz[act] = sol.x
         rg = r[held] + J[held] @ dz
         by_group[g] = float(rg @ rg) / max(rg.size, 1)
+        n_by[g] = rg.size
         steps[g] = np.clip(z + dz, 0.0, 1.0)
         total += float(rg @ rg)
         n_tot += rg.size
-    return LooResult(total / max(n_tot, 1), by_group, steps, n_tot)
+    return LooResult(total / max(n_tot, 1), by_group, steps, n_tot, n_by_group=n_by)
 
 
 def loo(fitres: FitResult, ridge: float = 1e4) -> LooResult:
@@ -236,6 +259,126 @@ def simulate_loo(prob: FitProblem, lr: LooResult) -> LooResult:
     return lr
 
 
+def _prior_z(prob: FitProblem, prior_spec: ModelSpec | None) -> np.ndarray:
+    """The prior knowledge in the problem's coordinates: the parameter file's values
+    (mechanism parameters at their "off" value or the fit's start where they have none)."""
+    off = {mp.spec.name: mp.off for m in MECHANISMS.values() for mp in m.parameters}
+    vals = {}
+    for p in prob.free:
+        if p.name in off:
+            # no knowledge of a mechanism is its absence ("off"), or the fit's start
+            v = off[p.name] if off[p.name] is not None else get_value(prob.spec0, p.path)
+        elif prior_spec is not None:
+            v = get_value(prior_spec, p.path)
+        else:
+            v = get_value(prob.spec0, p.path)
+        vals[p.name] = min(max(v, p.lower), p.upper)
+    return prob.z_of(vals)
+
+
+def loo_refit(fitres: FitResult, prior_spec: ModelSpec | None, n_iter: int = 2, ridge: float = 1e2,
+              freeze_below: float = 0.05, progress=None) -> LooResult:
+    """Leave-one-group-out with real refits and real simulations (issue 8, section 4).
+
+    For every group g, all free parameters (with the nuisances) are refitted on the
+    remaining groups and the group is predicted by simulation:
+
+    1. warm start: the Gauss-Newton step of the full fit's linear model on the remaining
+       rows (``loo_linear``), except that parameters the remaining rows do not determine
+       (< ``freeze_below`` of their information) go to the parameter file's value - no
+       parameter keeps a value fitted with the group it predicts;
+    2. ``n_iter`` chord (simplified Gauss-Newton) iterations with real residuals: the
+       step solves the full fit's Jacobian restricted to the remaining rows against the
+       *simulated* remaining residuals (Levenberg term ``ridge`` per unit z^2, bounds);
+       a step that does not lower the remaining cost is not taken;
+    3. the group's trials are simulated at the refitted parameters; their per-trial
+       nuisances (transducer offset, F_max factor with its prior) are profiled on the
+       trial itself, as for any trial.
+
+    Every fold's iterate is simulated over all conditions in one batch (the held-out
+    prediction of each iterate comes for free). Returns the held-out cost per residual
+    (data rows), per group, the fold parameters and the held-out predictions; groups
+    with frozen parameters are listed in ``unpredictable``.
+    """
+    prob, z, r, J = fitres.problem, fitres.z, fitres.residual, fitres.jac
+    pr = prob.predictor
+    groups = _groups(pr, prob.fit_trials)
+    names = list(groups)
+    zp = _prior_z(prob, prior_spec)
+    lin = loo_linear(prob, z, r, J, ridge=1e4, freeze_below=freeze_below)
+    H_all = np.maximum(np.diag(J.T @ J), 1e-300)
+    rows_R, rows_H, act, zk = {}, {}, {}, {}
+    for g in names:
+        held = groups[g]
+        rest = [i for i in prob.fit_trials if i not in set(held)]
+        rows_H[g] = prob.rows(held)
+        rows_R[g] = prob.rows(rest)
+        JR = J[rows_R[g]]
+        act[g] = (np.diag(JR.T @ JR) >= freeze_below * H_all) | (H_all < 1.0)
+        z0 = lin.steps[g].copy()
+        z0[~act[g]] = zp[~act[g]]
+        zk[g] = z0
+    cost_R = {g: float("inf") for g in names}
+    held_preds: dict[str, dict[int, Prediction]] = {}
+    held_r: dict[str, np.ndarray] = {}
+    for it in range(n_iter + 1):
+        if it > 0:
+            trial = {}
+            for g in names:
+                a = act[g]
+                if not a.any():
+                    continue
+                JR = J[rows_R[g]][:, a]
+                rR = cur_rR[g]
+                A = np.vstack([JR, math.sqrt(ridge) * np.eye(int(a.sum()))])
+                b = np.concatenate([-rR, np.zeros(int(a.sum()))])
+                sol = optimize.lsq_linear(A, b, bounds=(-zk[g][a], 1.0 - zk[g][a]), method="bvls")
+                zn = zk[g].copy()
+                zn[a] = np.clip(zn[a] + sol.x, 0.0, 1.0)
+                trial[g] = zn
+            cand_z = trial
+        else:
+            cand_z = dict(zk)
+        if not cand_z:
+            break
+        order = list(cand_z)
+        preds = prob.predict_at([cand_z[g] for g in order])
+        if progress is not None:
+            progress.tick()
+        cur_rR = dict(cur_rR) if it > 0 else {}
+        for g, pg in zip(order, preds):
+            rr = prob.residual_from(pg)
+            rR, rH = rr[rows_R[g]], rr[rows_H[g]]
+            c = float(rR @ rR)
+            if c < cost_R[g]:
+                cost_R[g] = c
+                zk[g] = cand_z[g]
+                cur_rR[g] = rR
+                held_r[g] = rH
+                held_preds[g] = {ci: pg[ci] for ci in pr.conditions_for(groups[g])}
+    total, n_tot = 0.0, 0
+    by_group, n_by = {}, {}
+    for g in names:
+        members = groups[g]
+        # data rows of the held-out residual (without the prior rows of the F_max factors)
+        parts, off = [], 0
+        for i in members:
+            n_i = prob.trials[i].residual_index.size
+            parts.append(held_r[g][off:off + n_i])
+            off += n_i + prob._n_prior_rows(i)
+        rg = np.concatenate(parts) if parts else np.zeros(0)
+        by_group[g] = float(rg @ rg) / max(rg.size, 1)
+        n_by[g] = rg.size
+        total += float(rg @ rg)
+        n_tot += rg.size
+    out = LooResult(total / max(n_tot, 1), by_group, zk, n_tot, n_by_group=n_by)
+    out.predictions = held_preds
+    out.simulated_chi2 = out.score_chi2
+    out.unpredictable = {g: [prob.free[j].name for j in np.flatnonzero(~act[g])] for g in names if (~act[g]).any()}
+    out.refit = True
+    return out
+
+
 def _assembled(cand: Candidate, none_fit: FitResult, base_free: Sequence[ParameterSpec]):
     """Problem, z, r and J over (own + all base free parameters) for a screened-only
     candidate: its own and coupled columns from the screen Jacobian, the other base
@@ -244,7 +387,8 @@ def _assembled(cand: Candidate, none_fit: FitResult, base_free: Sequence[Paramet
     scr = cand.screen
     mech = MECHANISMS[cand.name]
     free = _mech_free(mech, base_free, coupled_only=False)
-    prob = FitProblem(scr.problem.predictor, scr.spec, free, label=f"assembled {cand.name}")
+    prob = FitProblem(scr.problem.predictor, scr.spec, free, label=f"assembled {cand.name}",
+                      nuisance=scr.problem.nuisance, sensitivity=scr.problem.sensitivity)
     z = prob.start_z()
     scr_cols = {p.name: j for j, p in enumerate(scr.problem.free)}
     base_cols = {p.name: j for j, p in enumerate(none_fit.problem.free)}
@@ -263,20 +407,26 @@ def mech_params(name: str) -> int:
 
 def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
          base_free: Sequence[ParameterSpec], top: int = 3, screen_nfev: int = 12, refine_nfev: int = 25,
-         penalty: float | None = None, progress: Callable[[str], None] | None = None) -> Ranking:
-    """Screen, refine the best ``top`` and ``none``, score by leave-one-group-out."""
+         penalty: float | None = None, progress=None, loo_iter: int = 2) -> Ranking:
+    """Screen, refine the best ``top`` and ``none``, score by leave-one-group-out.
+
+    Refined candidates are scored by ``loo_refit`` (real refits and simulations);
+    screened-out ones by ``loo_linear`` on their screen (stage "screen"), and only a
+    refined candidate can be the winner."""
+    if progress is not None:
+        progress.stage("screen", expected_ticks=len(MECHANISMS) * 2 * (screen_nfev + 4))
     cands = screen(predictor, base_fit, file_spec, base_free, max_nfev=screen_nfev, progress=progress)
-    n = base_fit.residual.size
+    n = base_fit.n_data
     pen = (math.log(n) / n) if penalty is None else penalty
     # screen order: in-sample cost per residual (mechanisms only)
     screened = sorted((c for c in cands.values() if c.name != NONE), key=lambda c: c.screen.cost_per_sample)
     chosen = [NONE] + [c.name for c in screened[:top]]
     notes = []
+    if progress is not None:
+        progress.stage("refine", expected_ticks=len(chosen) * (refine_nfev + 2))
     for name in chosen:
         c = cands[name]
         c.fine = refine(predictor, c, base_free, max_nfev=refine_nfev, progress=progress)
-        c.loo = loo(c.fine)
-        c.score = c.loo.score_chi2 + pen * c.n_params
         c.stage = "refined"
     # fairness: a nested mechanism (at "off" it is the base model) that ended with a lower
     # in-sample cost than none found a better point of the base model itself (the fits
@@ -289,25 +439,38 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
         mech = MECHANISMS[name]
         if mech.nested and c.fine.cost_per_sample < base_c.fine.cost_per_sample * (1 - 1e-9):
             start = _base_part(c.fine.spec, mech)
-            restart = Candidate(NONE, 0, screen=base_c.screen)
-            restart.fine = None
-            restart.screen = base_c.screen
-            prob = FitProblem(predictor, start, list(base_free), progress=progress, label="refine none (restart)")
+            prob = FitProblem(predictor, start, list(base_free), progress=progress, label="refine none (restart)",
+                              nuisance=base_c.fine.problem.nuisance)
             fr = fit(prob, max_nfev=refine_nfev)
             if fr.cost_per_sample < base_c.fine.cost_per_sample:
                 base_c.fine = fr
-                base_c.loo = loo(fr)
-                base_c.score = base_c.loo.score_chi2
                 notes.append(f"none restarted from the base-model part of the {name} fit "
                              f"(in-sample cost {fr.cost_per_sample:.6g} per residual)")
+    if progress is not None:
+        progress.stage("held-out refits", expected_ticks=len(chosen) * (loo_iter + 1))
+    for name in chosen:
+        c = cands[name]
+        c.loo = loo_refit(c.fine, file_spec, n_iter=loo_iter, progress=progress)
     none_fit = cands[NONE].fine
     for c in screened[top:]:
-        # screened out: same parameter set as the refined ones (see _assembled)
+        # screened out: same parameter set as the refined ones (see _assembled), linear
         prob, z, r, J = _assembled(c, none_fit, base_free)
         c.loo = loo_linear(prob, z, r, J)
-        c.score = c.loo.score_chi2 + pen * c.n_params
         c.stage = "screen"
-    order = sorted(cands, key=lambda k: (cands[k].score, cands[k].n_params))
+    # the score counts the groups that the other groups can predict for the base model
+    # (no base parameter frozen at the file's value in that fold): in the others every
+    # candidate predicts with a parameter nobody fitted, which says nothing about them
+    skip = set(cands[NONE].loo.unpredictable)
+    if skip:
+        notes.append("held-out score without the group(s) " + ", ".join(sorted(skip)) + ": the other groups do "
+                     "not determine " + "; ".join(f"{', '.join(v)} ({g})" for g, v in
+                                                  sorted(cands[NONE].loo.unpredictable.items())))
+    for c in cands.values():
+        c.loo.score_groups = [g for g in c.loo.by_group if g not in skip]
+        c.score = c.loo.score_over(c.loo.score_groups) + pen * c.n_params
+    refined = sorted(chosen, key=lambda k: (cands[k].score, cands[k].n_params))
+    rest = sorted((k for k in cands if k not in chosen), key=lambda k: (cands[k].score, cands[k].n_params))
+    order = refined + rest
     winner = order[0]
     cause = winner
     # the honest answer when the force dependence is not resolved (issue: R_SE ~ 1)
@@ -324,14 +487,20 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
     # group (measured on null data: the light-load quick release, which the undamped
     # model drives near the eccentric pole, gave 2.2 vs 1.4 held-out cost per residual for
     # base and Coulomb friction at 5e-5 N); the cause must also improve the in-sample fit
-    # over none by more than the BIC penalty, ln(N) per parameter in chi^2 units
+    # over none by more than the BIC penalty, ln(N_eff) per parameter in chi^2 units of
+    # independent residuals (the chi^2 gain divided by N / N_eff of the winner's residuals)
     if mech is not None and cause != NONE:
-        n_res = cands[NONE].best_fit.residual.size
-        gain_chi2 = (cands[NONE].best_fit.cost_per_sample - cands[winner].best_fit.cost_per_sample) * n_res
-        need = mech_params(winner) * math.log(n_res)
+        from .identify import autocorrelation_inflation
+        wf = cands[winner].best_fit
+        n_res = cands[NONE].best_fit.n_data
+        infl = autocorrelation_inflation(wf.problem, wf.residual)
+        gain_chi2 = (cands[NONE].best_fit.cost_per_sample * cands[NONE].best_fit.residual.size
+                     - wf.cost_per_sample * wf.residual.size) / infl
+        need = mech_params(winner) * math.log(max(n_res / infl, 2.0))
         if gain_chi2 < need:
             notes.append(f"{winner} scored best out of sample but improves the in-sample fit over none by "
-                         f"only {gain_chi2:.3g} (chi^2 units) < {need:.3g} = k ln N: none")
+                         f"only {gain_chi2:.3g} (chi^2 units of independent residuals) < {need:.3g} = "
+                         f"k ln N_eff: none")
             cause = NONE
     # a mechanism whose parameters all sit where they switch it off is no mechanism
     if mech is not None and cause == winner:
@@ -348,3 +517,82 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
         common = [g for g in a if g in b]
         frac = float(np.mean([a[g] < b[g] for g in common])) if common else float("nan")
     return Ranking(cands, order, cause, winner, float(margin), frac, pen, notes)
+
+
+@dataclass
+class Verdict:
+    """The lab's answer after the goodness-of-fit test (docs/model-lab.md, section 3)."""
+    cause: str                          # a mechanism, "none" or "unexplained"
+    best_candidate: str                 # best-scored candidate other than none (or none)
+    explained_fraction: float | None    # share of the base model's held-out excess misfit it removes
+    explained_fraction_in_sample: float | None
+    goodness: dict                      # RESULT.json "goodness_of_fit"
+    notes: list[str] = field(default_factory=list)
+
+
+def _excess(fr: FitResult, tol: float) -> float:
+    return sum(max(c.chi2_per_residual - 1.0, 0.0) * c.n for c in fr.goodness(tol).values())
+
+
+def _heldout_predictable(lr: LooResult, groups: Sequence[str]) -> float:
+    vals = [lr.by_group[g] for g in groups if g in lr.by_group]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def judge(rk: Ranking, tolerance: float = 0.5, min_explained: float = 0.5) -> Verdict:
+    """Name a cause only on positive evidence that it explains the data.
+
+    - ``none`` when the base model fits every channel within noise (chi^2 per residual
+      against the data's noise SD within ``noise.fit_bound``), and only then;
+    - a mechanism when the ranking named it *and* its fit is within noise in every
+      channel *and* it removes at least ``min_explained`` of the base model's held-out
+      excess misfit (mean held-out chi^2 per residual minus 1, over the groups that the
+      other groups can predict);
+    - otherwise ``unexplained``, with the best candidate and its explained fraction.
+    """
+    cands = rk.candidates
+    base = cands[NONE]
+    bf = base.best_fit
+    gb = bf.goodness(tolerance)
+    notes = []
+    best = next((k for k in rk.order if k != NONE), NONE)
+    if rk.cause not in (NONE,) and rk.cause in cands:
+        best = rk.cause
+    wc = cands[best]
+    wf = wc.best_fit
+    gw = wf.goodness(tolerance)
+    eb, ew = _excess(bf, tolerance), _excess(wf, tolerance)
+    ef_in = (1.0 - ew / eb) if eb > 0 else None
+    ef = None
+    if base.loo is not None and wc.loo is not None:
+        groups = [g for g in base.loo.by_group if g not in base.loo.unpredictable and g not in wc.loo.unpredictable]
+        hb, hw = _heldout_predictable(base.loo, groups), _heldout_predictable(wc.loo, groups)
+        if math.isfinite(hb) and math.isfinite(hw) and hb > 1.0:
+            ef = (hb - hw) / (hb - 1.0)
+    base_ok = all(c.within_noise for c in gb.values())
+    win_ok = all(c.within_noise for c in gw.values())
+    if base_ok:
+        cause = NONE
+        if rk.cause != NONE:
+            notes.append(f"the ranking preferred {rk.cause}, but the base model already fits every channel "
+                         f"within noise: none")
+    elif rk.cause != NONE and win_ok and (ef is None or ef >= min_explained):
+        cause = rk.cause
+    else:
+        cause = "unexplained"
+        why = []
+        if rk.cause == NONE:
+            why.append("no candidate improves the fit significantly")
+        if not win_ok:
+            bad = [f"{c.channel} chi^2/N = {c.chi2_per_residual:.3g} > {c.bound:.3g}"
+                   for c in gw.values() if not c.within_noise]
+            why.append(f"the best candidate {best} leaves misfit beyond the noise ({'; '.join(bad)})")
+        if ef is not None and ef < min_explained:
+            why.append(f"{best} removes only {100 * ef:.0f} % of the base model's held-out excess misfit")
+        notes.append("unexplained: " + "; ".join(why))
+    good = {"tolerance": tolerance, "min_explained_fraction": min_explained,
+            "base": {ch: c.as_dict() for ch, c in gb.items()},
+            "best_candidate": {ch: c.as_dict() for ch, c in gw.items()},
+            "base_within_noise": base_ok, "best_candidate_within_noise": win_ok,
+            "held_out_unpredictable_groups": (base.loo.unpredictable if base.loo else {})}
+    return Verdict(cause, best, ef, ef_in, good, notes)

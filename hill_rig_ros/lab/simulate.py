@@ -7,9 +7,13 @@ instruments would read without noise: the load height (m, + up) for the encoder,
 MTC tension (N) for the transducer in isometric mode, with the transducer compliance
 recorded in the trial's metadata (it is part of the rig mechanics).
 
-Simulations run in worker processes (one job = one parameter set over its conditions),
-with deadlines: a simulation that stalls is stopped and counted as a failed prediction
-(the fit backs off) instead of holding the lab for minutes.
+Simulations run in worker processes (one job = one parameter set over its conditions).
+The answer must not depend on how busy the machine is, so no wall-clock limit ever
+changes a prediction: the deterministic guard is the core's own step limit (an
+integration that would crawl raises after a fixed number of steps and is a failed
+prediction, whatever the load). Wall-clock deadlines only protect against a hung
+worker: a job that overruns is re-run, condition by condition, and a simulation that
+overruns again is computed in this process without a deadline - the same result, later.
 """
 from __future__ import annotations
 
@@ -22,38 +26,11 @@ from typing import Sequence
 
 import numpy as np
 
-from ..model import Mode, TrialPlan, simulate_trial
-from .data import LabTrial
+from ..model import Mode, simulate_trial
+from .data import Condition, LabTrial
 from .mechanisms import ModelSpec
 
 __all__ = ["Condition", "Prediction", "Predictor", "conditions_of"]
-
-
-@dataclass(frozen=True)
-class Condition:
-    """What determines a trial's model prediction (SI units)."""
-    mode: str
-    load_kg: float | None
-    length_m: float
-    stim_on_s: float
-    stim_duration_s: float
-    stim_level: float
-    release_s: float | None
-    duration_s: float
-    transducer_compliance_m_per_N: float | None
-
-    @classmethod
-    def of(cls, t: LabTrial) -> "Condition":
-        return cls(t.mode, None if t.load_kg is None else round(float(t.load_kg), 9),
-                   round(t.length_m, 9), round(t.stim_on_s, 6), round(t.stim_duration_s, 6),
-                   round(t.stim_level, 9), None if t.release_s is None else round(t.release_s, 6),
-                   round(t.sim_duration_s, 6), t.transducer_compliance_m_per_N)
-
-    @property
-    def plan(self) -> TrialPlan:
-        return TrialPlan(self.stim_on_s, self.stim_duration_s,
-                         self.release_s if self.mode == "quick_release" else None,
-                         self.duration_s, self.stim_level)
 
 
 @dataclass
@@ -86,7 +63,7 @@ def conditions_of(trials: Sequence[LabTrial]) -> tuple[list[Condition], list[int
     index: dict[Condition, int] = {}
     of_trial = []
     for t in trials:
-        c = Condition.of(t)
+        c = t.condition
         if c not in index:
             index[c] = len(conds)
             conds.append(c)
@@ -94,19 +71,38 @@ def conditions_of(trials: Sequence[LabTrial]) -> tuple[list[Condition], list[int
     return conds, of_trial
 
 
+def _delayed(x: np.ndarray, delay_s: float, dt_s: float = 1e-3) -> np.ndarray:
+    """x(t - delay) on the same 1 ms grid (linear interpolation; x before t = 0 is x[0],
+    the rest state)."""
+    if delay_s <= 0.0 or x.size < 2:
+        return x
+    k = np.arange(x.size) - delay_s / dt_s
+    return np.interp(k, np.arange(x.size), x)
+
+
 def _simulate(spec: ModelSpec, cond: Condition) -> Prediction:
+    """One condition through the core, with the lab's nuisances applied: the extra moving
+    mass is added to the load; the electromechanical delay shifts the prediction of an
+    isometric or concentric trial in time (both start at rest and are driven by the
+    stimulation alone, so a later stimulation is the same response later). A quick
+    release is not shifted: its motion starts at the release, ~1 s after the onset, when
+    the held force has settled whatever the delay."""
     cfg = spec.config
     if cond.mode == "isometric" and cond.transducer_compliance_m_per_N is not None and \
             cfg.instruments.transducer_compliance_m_per_N != cond.transducer_compliance_m_per_N:
         cfg = dataclasses.replace(cfg, instruments=dataclasses.replace(
             cfg.instruments, transducer_compliance_m_per_N=cond.transducer_compliance_m_per_N))
+    nui = spec.nuisance
+    load = cond.load_kg
+    if load is not None and nui.extra_moving_mass_kg:
+        load = load + nui.extra_moving_mass_kg
     try:
-        r = simulate_trial(cfg, Mode(cond.mode), cond.plan, load_kg=cond.load_kg, length_m=cond.length_m,
+        r = simulate_trial(cfg, Mode(cond.mode), cond.plan, load_kg=load, length_m=cond.length_m,
                            variant=spec.variant, extensions=spec.extensions)
     except Exception as exc:  # noqa: BLE001 - any failure of one parameter set is a failed prediction
-        # ValueError: parameters the core rejects; TypeError: complex K_PEE when
-        # L_PEE0 > 1 + dW_des (not validated by the core); anything else is a core bug,
-        # reported in Prediction.error instead of killing a long fit
+        # ValueError / ConfigError: parameters the core rejects (e.g. L_PEE0 >= 1 + dW_des);
+        # RuntimeError: an integration the core stopped after its step limit (stiff corner);
+        # anything else is a core bug, reported in Prediction.error instead of killing a long fit
         n = int(round(cond.duration_s * 1000.0))
         z = np.full(n, np.nan)
         return Prediction(False, np.arange(n) * 1e-3, z, z, None, f"{type(exc).__name__}: {exc}")
@@ -116,8 +112,18 @@ def _simulate(spec: ModelSpec, cond: Condition) -> Prediction:
     v = None
     if cond.mode != "isometric" and spec.extensions.series_compliance_m_per_N == 0.0:
         v = -np.asarray(r.v_m_m_per_s, float)
-    return Prediction(True, r.time_s, h, f, r.lift_off_time_s, load_velocity_m_per_s=v)
+    lift = r.lift_off_time_s
+    d = nui.delay_s
+    if d > 0.0 and cond.mode != "quick_release":
+        h, f = _delayed(h, d), _delayed(f, d)
+        v = None if v is None else _delayed(v, d)
+        lift = None if lift is None else lift + d
+    return Prediction(True, r.time_s, h, f, lift, load_velocity_m_per_s=v)
 
+
+#: stall deadlines of a worker job (s): job + per simulation; they never change a result
+PER_SIM_TIMEOUT_S = 5.0
+JOB_TIMEOUT_S = 10.0
 
 #: conditions per worker job (trades IPC overhead against the cost of a stalled job)
 JOB_SIZE = 8
@@ -169,21 +175,21 @@ class Predictor:
     process, no time limit). Each job is one parameter set over a list of conditions.
     A job that takes longer than ``job_timeout_s`` + ``per_sim_timeout_s`` per
     simulation has its worker killed and restarted; its conditions are then re-run one
-    by one, and a single simulation that again exceeds ``per_sim_timeout_s`` is a
-    failed prediction. Why: in some corners of parameter space the core's integrator
-    crawls (millions of rejected steps; up to 90 s for one 0.7 s trial, measured), and
-    a fit must not wait for that. ``n_simulations`` counts the core calls, ``n_timeouts``
-    the simulations given up.
+    by one, and a single simulation that again exceeds ``per_sim_timeout_s`` is
+    computed in this process without a deadline (a wall-clock limit must never change a
+    result; the core's step limit is the deterministic guard against crawling
+    integrations). ``n_simulations`` counts the core calls, ``n_timeouts`` the
+    simulations moved to this process after a stall (a timing figure, not a result).
     """
 
     def __init__(self, trials: Sequence[LabTrial], workers: int | None = None,
-                 per_sim_timeout_s: float = 1.0, job_timeout_s: float = 2.0):
+                 per_sim_timeout_s: float | None = None, job_timeout_s: float | None = None):
         self.trials = list(trials)
         self.conditions, self.trial_condition = conditions_of(self.trials)
         n = workers if workers is not None else (os.cpu_count() or 1)
         self.workers = max(0, min(4, int(n)))
-        self.per_sim_timeout_s = float(per_sim_timeout_s)
-        self.job_timeout_s = float(job_timeout_s)
+        self.per_sim_timeout_s = float(PER_SIM_TIMEOUT_S if per_sim_timeout_s is None else per_sim_timeout_s)
+        self.job_timeout_s = float(JOB_TIMEOUT_S if job_timeout_s is None else job_timeout_s)
         self.n_simulations = 0
         self.n_timeouts = 0
         self._pool: list[_Worker] = []
@@ -292,8 +298,10 @@ class Predictor:
                     if per_sim or len(jobs[head][1]) == 1:
                         for ci in jobs[head][1]:
                             if ci not in results[head]:
+                                # same result as the worker would have given: computed here,
+                                # without a deadline (the core's step limit bounds it)
                                 self.n_timeouts += 1
-                                results[head][ci] = _timed_out(self.conditions[ci], self.per_sim_timeout_s)
+                                results[head][ci] = _simulate(jobs[head][0], self.conditions[ci])
                     else:
                         retry.extend((head, ci) for ci in jobs[head][1])
         if retry:
@@ -332,9 +340,3 @@ class Predictor:
 
     def trial_prediction(self, preds: dict[int, Prediction], trial_index: int) -> Prediction:
         return preds[self.trial_condition[trial_index]]
-
-
-def _timed_out(cond: Condition, limit_s: float) -> Prediction:
-    n = int(round(cond.duration_s * 1000.0))
-    z = np.full(n, np.nan)
-    return Prediction(False, np.arange(n) * 1e-3, z, z, None, f"simulation exceeded {limit_s:g} s (stopped)")

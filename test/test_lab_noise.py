@@ -1,0 +1,64 @@
+"""Noise from the data (issue 8, section 2): the estimators on signals of known noise."""
+import math
+
+import numpy as np
+import pytest
+
+from hill_rig_ros.lab.noise import channel_fit, effective_n, fit_bound, lag1_autocorrelation, white_noise_sd
+
+
+def _signal(n=2000, fs=1000.0):
+    t = np.arange(n) / fs
+    # a damped 20 Hz eigenoscillation on a smooth rise: the rig's fastest features
+    return 0.01 * (1 - np.exp(-t / 0.1)) + 1.3e-4 * np.exp(-3 * t) * np.sin(2 * np.pi * 20 * t)
+
+
+@pytest.mark.parametrize("sd", [0.5e-6, 2e-6, 10e-6])
+def test_white_noise_sd_recovers_the_sd_under_a_smooth_signal(sd):
+    rng = np.random.default_rng(1)
+    x = _signal() + rng.normal(0.0, sd, 2000)
+    est = white_noise_sd(x)
+    # MAD-based SD of 1996 4th differences: relative SE ~ 1.1/sqrt(N) / (1 - corr) ~ 4 %
+    assert est == pytest.approx(sd, rel=0.12)
+
+
+def test_white_noise_sd_is_robust_to_a_jump_in_acceleration():
+    rng = np.random.default_rng(2)
+    x = _signal() + rng.normal(0.0, 2e-6, 2000)
+    x[1000:] += 0.5 * 50.0 * (np.arange(1000) / 1000.0) ** 2   # acceleration steps by 50 m/s^2
+    assert white_noise_sd(x) == pytest.approx(2e-6, rel=0.12)
+
+
+def test_lag1_autocorrelation_and_effective_n_of_ar1_noise():
+    rng = np.random.default_rng(3)
+    n, rho = 20000, 0.8
+    e = rng.normal(0, 1, n)
+    x = np.empty(n)
+    x[0] = e[0]
+    for k in range(1, n):
+        x[k] = rho * x[k - 1] + math.sqrt(1 - rho ** 2) * e[k]
+    assert lag1_autocorrelation(x) == pytest.approx(rho, abs=0.02)
+    # AR(1): N (1 - rho) / (1 + rho)
+    assert effective_n(x) == pytest.approx(n * 0.2 / 1.8, rel=0.1)
+    white = rng.normal(0, 1, n)
+    assert effective_n(white) == pytest.approx(n, rel=0.05)
+
+
+def test_channel_fit_accepts_noise_and_rejects_structure():
+    rng = np.random.default_rng(4)
+    sd = 0.01
+    noise = [("force", rng.normal(0, sd, 600), sd) for _ in range(5)]
+    ok = channel_fit(noise)["force"]
+    assert ok.within_noise and ok.chi2_per_residual == pytest.approx(1.0, abs=0.1)
+    assert abs(ok.rho1) < 0.05
+    t = np.arange(600) / 1000.0
+    misfit = [("force", rng.normal(0, sd, 600) + 1.5 * sd * np.sin(2 * np.pi * 5 * t), sd) for _ in range(5)]
+    bad = channel_fit(misfit)["force"]
+    # a systematic misfit of 1.5 SD amplitude: chi^2/N = 1 + 1.5^2/2 ~ 2.1, strongly correlated
+    assert not bad.within_noise and bad.chi2_per_residual == pytest.approx(2.125, abs=0.2)
+    assert bad.rho1 > 0.4
+
+
+def test_fit_bound_is_statistical_for_few_residuals_and_the_tolerance_otherwise():
+    assert fit_bound(1e6, 0.5) == pytest.approx(1.5)
+    assert fit_bound(8.0, 0.5) == pytest.approx(1.0 + 4.0 * math.sqrt(2.0 / 8.0))

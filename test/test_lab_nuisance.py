@@ -1,0 +1,86 @@
+"""Nuisances are parameters (issue 8, section 1): fitted, reported, switchable off."""
+import numpy as np
+import pytest
+
+from hill_rig_ros.lab import data as labdata
+from hill_rig_ros.lab.identify import FitProblem, NuisanceOptions, fit, free_specs
+from hill_rig_ros.lab.mechanisms import DEFAULT_FREE, Nuisance, base_spec, set_values
+from hill_rig_ros.lab.simulate import Predictor, _delayed, _simulate
+from hill_rig_ros.lab.truth import draw_truth, write_truth_dataset
+from hill_rig_ros.model import load_config
+
+
+def test_delay_shifts_the_prediction_continuously():
+    x = np.r_[np.zeros(10), np.arange(20.0)]
+    y = _delayed(x, 2.5e-3)
+    # x(t - 2.5 ms): the ramp starts 2.5 samples later, linear in between
+    assert y[12] == pytest.approx(0.0) and y[13] == pytest.approx(0.5) and y[20] == pytest.approx(7.5)
+
+
+@pytest.fixture(scope="module")
+def heavy_dataset(tmp_path_factory):
+    """The issue's example: the moving mass is 5 g above the recorded 100 g load (and
+    1000 g + 5 g), nothing else differs from the parameter file."""
+    d = tmp_path_factory.mktemp("lab_heavy")
+    cfg = load_config()
+    truth = draw_truth(cfg, np.random.default_rng(0), perturb=0.0, nuisances=False, sensor_noise=False)
+    truth.extra_moving_mass_kg = 0.005
+    write_truth_dataset(d, truth, "tiny", seed=2)
+    return d
+
+
+def _base_fit(directory, nuisance):
+    cfg = load_config()
+    trials = labdata.load_dataset(directory)
+    free = free_specs(["F_max_N", "A_rel0", "B_rel0_per_s", "tau_q_s", "dU_SEE_nll", "dU_SEE_l"]) \
+        + nuisance.free_specs(cfg)
+    with Predictor(trials, workers=2) as pr:
+        prob = FitProblem(pr, base_spec(cfg), free, nuisance=nuisance)
+        return fit(prob, max_nfev=25)
+
+
+def test_extra_mass_is_fitted_and_without_it_the_fit_fails(heavy_dataset):
+    on = _base_fit(heavy_dataset, NuisanceOptions(delay=False, lengths=False, fmax_variability=False))
+    off = _base_fit(heavy_dataset, NuisanceOptions.off())
+    g_on, g_off = on.goodness(), off.goodness()
+    assert all(c.within_noise for c in g_on.values()), {k: c.chi2_per_residual for k, c in g_on.items()}
+    assert not g_off["position"].within_noise
+    assert on.values["extra_moving_mass_kg"] == pytest.approx(0.005, abs=5e-4)
+    est = on.estimates["extra_moving_mass_kg"]
+    assert est.identifiable and est.sd < 5e-4
+
+
+def test_the_extra_mass_enters_the_core_as_load(heavy_dataset):
+    trials = labdata.load_dataset(heavy_dataset)
+    spec = base_spec(load_config())
+    t = next(t for t in trials if t.mode == "concentric")
+    heavy = set_values(spec, {"nuisance.extra_moving_mass_kg": 0.01})
+    p0, p1 = _simulate(spec, t.condition), _simulate(heavy, t.condition)
+    # a heavier load lifts off later (the muscle must first reach (m + dm) g)
+    assert p1.lift_off_time_s > p0.lift_off_time_s
+    assert Nuisance().extra_moving_mass_kg == 0.0
+
+
+def test_force_offsets_are_profiled_per_trial(tmp_path):
+    cfg = load_config()
+    truth = draw_truth(cfg, np.random.default_rng(1), perturb=0.0, nuisances=False, sensor_noise=False)
+    truth.force_offset_sd_N = 0.2
+    write_truth_dataset(tmp_path, truth, "tiny", seed=3)
+    trials = labdata.load_dataset(tmp_path)
+    with Predictor(trials, workers=0) as pr:
+        spec = base_spec(cfg)
+        on = FitProblem(pr, spec, free_specs(["F_max_N"]), nuisance=NuisanceOptions(
+            extra_mass=False, delay=False, lengths=False, fmax_variability=False))
+        off = FitProblem(pr, spec, free_specs(["F_max_N"]), nuisance=NuisanceOptions.off())
+        preds = pr.predict(spec)
+        r_on, r_off = on.residual_from(preds), off.residual_from(preds)
+        nu = on.trial_nuisances(preds)
+    iso = [i for i, t in enumerate(trials) if t.mode == "isometric"]
+    # the offset is the mean of data - model over the window: the profiled residual has mean 0
+    a, b = on.offsets[iso[0]]
+    assert abs(float(np.mean(r_on[a:b]))) < 1e-9
+    assert float(r_on @ r_on) < float(r_off @ r_off)
+    name = trials[iso[0]].name
+    e = (preds[pr.trial_condition[iso[0]]].force_N[trials[iso[0]].residual_index]
+         - trials[iso[0]].force_N[trials[iso[0]].residual_index])
+    assert nu[name]["offset_N"] == pytest.approx(-float(np.mean(e)), rel=1e-6)
