@@ -130,7 +130,9 @@ def _ps(path, unit, lo, hi, log=False, doc=""):
 #: Base-model parameters the lab knows bounds for (physiological ranges for a small
 #: mammalian MTC, wide around Table 2). The descending limb is kept wider than 0.1
 #: l_CE,opt with an exponent <= 5, the PEE at >= 0.3 F_max at (1 + dW_des) l_CE,opt and
-#: its rest length at <= 0.98 l_CE,opt (so 1 + dW_des - L_PEE0 >= 0.12, Eq. 14): in the
+#: its rest length at <= 1.0 l_CE,opt (Table 2's 0.9 + 10 %: a truth perturbed as issue 8
+#: says must be reachable; 1 + dW_des - L_PEE0 >= 0.1, Eq. 14; what crawls beyond is now
+#: stopped by the core's step limit, a failed prediction): in the
 #: corners beyond, a stretched CE meets either almost no force (and runs into the stiff
 #: eccentric branch) or an almost rigid PEE, and the core's integrator was measured to
 #: crawl there (one 0.7 s isometric trial at 1.08 l_m,0: 55 s at dW_des = 0.05,
@@ -144,7 +146,7 @@ BASE_PARAMETERS: dict[str, ParameterSpec] = {p.name: p for p in [
     _ps("muscle.nu_CE_des", "1", 1.0, 5.0, doc="F_isom descending-limb exponent (Eq. 5)"),
     _ps("muscle.dW_asc", "1", 0.2, 1.5, doc="F_isom ascending-limb width (Eq. 5)"),
     _ps("muscle.nu_CE_asc", "1", 1.0, 8.0, doc="F_isom ascending-limb exponent (Eq. 5)"),
-    _ps("muscle.L_PEE0", "1", 0.6, 0.98, doc="PEE rest length / l_CE,opt (Eq. 14)"),
+    _ps("muscle.L_PEE0", "1", 0.6, 1.0, doc="PEE rest length / l_CE,opt (Eq. 14)"),
     _ps("muscle.nu_PEE", "1", 1.2, 5.0, doc="PEE exponent (Eq. 14)"),
     _ps("muscle.F_PEE", "1", 0.3, 5.0, log=True, doc="PEE force factor (Eq. 14)"),
     _ps("muscle.dU_SEE_nll", "1", 0.08, 0.5, doc="SEE relative stretch at the transition (Eq. 4)"),

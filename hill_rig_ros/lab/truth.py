@@ -107,14 +107,8 @@ def draw_truth(config: Config, rng: np.random.Generator, mechanism: str | None =
         factors[name] = float(rng.uniform(1 - perturb, 1 + perturb)) if perturb else 1.0
     factors["l_SEE0_m"] = float(rng.uniform(0.99, 1.01)) if perturb else 1.0
     factors["l_CE_opt_m"] = float(rng.uniform(0.98, 1.02)) if perturb else 1.0
-    vals = {}
-    for name, f in factors.items():
-        ps = parameter_spec(name)
-        vals[ps.path] = min(max(getattr(m, name) * f, ps.lower), ps.upper)
-    # the core refuses L_PEE0 >= 1 + dW_des; the lab's bounds keep 1 + dW_des - L_PEE0 >= 0.12
-    if 1.0 + vals["muscle.dW_des"] - vals["muscle.L_PEE0"] < 0.12:
-        vals["muscle.L_PEE0"] = 1.0 + vals["muscle.dW_des"] - 0.12
-    spec = set_values(spec, vals)
+    # the truth as drawn, not clipped to the lab's bounds (the lab must reach it)
+    spec = set_values(spec, {parameter_spec(name).path: getattr(m, name) * f for name, f in factors.items()})
     mech_vals: dict = {}
     name = NONE if mechanism in (None, NONE) else mechanism
     if out_of_library is not None and out_of_library not in OUT_OF_LIBRARY:
