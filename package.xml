@@ -35,6 +35,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <!-- rosdep resolves python3-numba on Debian; on Ubuntu noble it has no definition:
        there skip that key in rosdep install (option skip-keys) and pip install numba. -->
   <exec_depend>python3-numba</exec_depend>

@@ -39,6 +39,7 @@ ROSDEP_KEY = {
     "pyyaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",
     "numba": "python3-numba",
+    "tqdm": "python3-tqdm",
     "pytest": "python3-pytest",
     "pytest-timeout": "python3-pytest-timeout",
 }
@@ -359,7 +360,8 @@ def test_optional_extras_are_declared_and_the_default_install_stays_lean(dist):
     assert {"ros", "test", "bag", "cluster"} <= extras
     base = [r for r in dist.requires if "extra ==" not in r]
     names = {re.match(r"[A-Za-z0-9._-]+", r).group(0).lower() for r in base}
-    assert names == {"numpy", "scipy", "pyyaml", "matplotlib", "numba"}
+    # tqdm: the model lab's progress bar (issue 8), pure Python, ~80 kB
+    assert names == {"numpy", "scipy", "pyyaml", "matplotlib", "numba", "tqdm"}
     bag = [r for r in dist.requires if 'extra == "bag"' in r]
     cluster = [r for r in dist.requires if 'extra == "cluster"' in r]
     assert any(r.startswith("rosbags") for r in bag)

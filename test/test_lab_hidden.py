@@ -8,8 +8,8 @@ do not mention; the lab gets the unperturbed config/table2.yaml and the files. R
 nuisance-only null data -> ``none``; a mechanism of the library -> that mechanism with a
 held-out gain; an effect outside the library (fatigue: the excitation decays during each
 stimulation, which no nuisance or mechanism scales or shifts) -> ``unexplained`` with a
-best candidate and findings that say where the misfit remains. Reduced protocol and a
-reduced effort (suite budget); the confusion matrix over every mechanism and more draws is
+best candidate and findings that say where the misfit remains. Tiny protocol (null,
+out-of-library) or reduced protocol (in-library) and a reduced effort (suite budget); the confusion matrix over every mechanism and more draws is
 benchmarks/bench_lab_detection.py.
 """
 import json
@@ -28,9 +28,9 @@ from hill_rig_ros.model import load_config
 TEST_EFFORT = {"base_nfev": 25, "screen_nfev": 5, "refine_nfev": 10, "top": 1, "n_draws": 2, "loo_iter": 1}
 
 
-def truth_dataset(directory, seed, mechanism=None, out_of_library=None):
+def truth_dataset(directory, seed, mechanism=None, out_of_library=None, protocol="reduced"):
     truth = draw_truth(load_config(), np.random.default_rng(seed), mechanism, out_of_library=out_of_library)
-    write_truth_dataset(directory, truth, "reduced", seed=seed)
+    write_truth_dataset(directory, truth, protocol, seed=seed)
     return truth
 
 
@@ -44,7 +44,7 @@ def _check_schema(res):
 
 
 def test_nuisance_only_null_data_give_none(tmp_path):
-    truth = truth_dataset(tmp_path, seed=1)
+    truth = truth_dataset(tmp_path, seed=1, protocol="tiny")
     res = analyze(tmp_path, effort=TEST_EFFORT)
     _check_schema(res)
     assert res["cause"] == "none", (res["notes"], res["goodness_of_fit"])
@@ -71,7 +71,7 @@ def test_mechanism_of_the_library_is_named_with_held_out_gain(tmp_path):
 
 
 def test_effect_outside_the_library_is_unexplained(tmp_path):
-    truth_dataset(tmp_path, seed=3, out_of_library="fatigue")
+    truth_dataset(tmp_path, seed=3, out_of_library="fatigue", protocol="tiny")
     res = analyze(tmp_path, effort=TEST_EFFORT)
     _check_schema(res)
     assert res["cause"] == "unexplained", (res["notes"], res["ranking"][:3])
@@ -82,7 +82,11 @@ def test_effect_outside_the_library_is_unexplained(tmp_path):
     assert rem and all(" s" in f and ("mm" in f or " g" in f) for f in rem)
 
 
-def test_cli_writes_result_and_report(tmp_path):
+def test_cli_writes_result_and_report(tmp_path, monkeypatch):
+    from hill_rig_ros.lab import api
+    # the command line's plumbing, at a minimal optimiser budget (suite time)
+    monkeypatch.setattr(api, "FAST", {"base_nfev": 4, "screen_nfev": 1, "refine_nfev": 2, "top": 1, "n_draws": 1,
+                                      "loo_iter": 1})
     data = tmp_path / "data"
     make_dataset(data, "serial_damping_force_dependent", {"D_SE": 0.3, "R_SE": 0.01}, protocol="tiny", seed=5)
     out = tmp_path / "out"

@@ -22,6 +22,16 @@ def test_white_noise_sd_recovers_the_sd_under_a_smooth_signal(sd):
     assert est == pytest.approx(sd, rel=0.12)
 
 
+@pytest.mark.parametrize("jitter", [0.0, 1e-6, 3e-6])
+def test_white_noise_sd_of_quantised_readings(jitter):
+    # encoder readings: 5 um counts of a moving load plus jitter before quantisation; the
+    # reading error's SD is known by construction (readings minus the true position)
+    rng = np.random.default_rng(5)
+    x = _signal() + 0.0437 * np.arange(2000) / 1000.0   # not a whole number of counts per sample
+    y = np.floor((x + jitter * rng.standard_normal(x.size)) / 5e-6 + 0.5) * 5e-6
+    assert white_noise_sd(y) == pytest.approx(float(np.std(y - x)), rel=0.12)
+
+
 def test_white_noise_sd_is_robust_to_a_jump_in_acceleration():
     rng = np.random.default_rng(2)
     x = _signal() + rng.normal(0.0, 2e-6, 2000)

@@ -5,9 +5,12 @@ Estimator of the measurement noise SD (model-free). For a smooth signal plus whi
 noise, the 4th difference d_k = sum_j (-1)^j C(4, j) x_(k+j) has variance 70 sigma^2
 (sum of squared binomial coefficients) from the noise, while the signal's 4th
 differences are negligible at 1 kHz (an oscillation of amplitude A at f contributes
-A (2 pi f dt)^4: 3e-8 m for 0.13 mm at 20 Hz). The SD is taken robustly,
-1.4826 MAD(d) / sqrt(70), so that the few samples where the signal itself jumps (the
-acceleration step at a release) do not count. It is pooled over a channel's trials as the
+A (2 pi f dt)^4: 3e-8 m for 0.13 mm at 20 Hz). The SD is the RMS of the 4th
+differences / sqrt(70) after dropping the few beyond 6 robust SDs (1.4826 MAD), where
+the signal itself jumps (the acceleration step at a release). Not the MAD itself: for
+quantisation-dominated noise (a discrete distribution) 1.4826 MAD over-estimates the SD
+by ~30 %, the trimmed RMS is within ~4 % (measured on quantised ramps with 0-3 um
+jitter). It is pooled over a channel's trials as the
 median of the per-trial estimates weighted by their sample counts. Quantisation of a
 slowly moving signal is not white (the reading stays at one count for many samples), so
 the metadata's SD (encoder step / sqrt(12), transducer noise (+) ADC step / sqrt(12)) is
@@ -43,13 +46,19 @@ class NoiseEstimate:
 
 
 def white_noise_sd(x: np.ndarray) -> float:
-    """White-noise SD of a smooth signal plus noise: 1.4826 MAD of 4th differences / sqrt(70)."""
+    """White-noise SD of a smooth signal plus noise: RMS of the 4th differences / sqrt(70),
+    without those beyond 6 robust SDs (module docstring)."""
     x = np.asarray(x, float)
     x = x[np.isfinite(x)]
     if x.size < 9:
         return float("nan")
     d = np.diff(x, 4)
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / _C4)
+    dev = np.abs(d - np.median(d))
+    s = 1.4826 * float(np.median(dev))
+    if s == 0.0:
+        s = float(np.sqrt(np.mean(d * d)))
+    keep = dev <= 6.0 * s
+    return float(np.sqrt(np.mean(d[keep] ** 2)) / _C4)
 
 
 def channel_noise(observations: Sequence) -> dict[str, NoiseEstimate]:
