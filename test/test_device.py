@@ -1,0 +1,126 @@
+"""The rig device without ROS (hill_rig_ros.device): the trial state machine on ticks,
+driven directly with plain pytest, and the lateness statistics of hill_rig_ros.timing.
+
+References: the core's whole-trial simulator ``simulate_trial`` (a second code path),
+the plan's own ``stim_array``, numpy's percentiles, and the layering rule (nothing
+below nodes/ imports rclpy, checked in a fresh interpreter).
+"""
+import dataclasses
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+
+from hill_rig_ros.device import Device, Setup
+from hill_rig_ros.model import TrialPlan, load_config, simulate_trial
+from hill_rig_ros.nodes.interfaces import contract
+from hill_rig_ros.protocol import make_plan
+from hill_rig_ros.timing import LatenessStats
+
+
+class Recorder:
+    """Outputs that keep everything (the Device's host interface without ROS)."""
+
+    def __init__(self):
+        self.ticks, self.rows, self.states, self.logs = [], [], [], []
+        self.ended = threading.Event()
+
+    def on_tick(self, k_device, reading, stim):
+        self.ticks.append((k_device, reading, stim))
+
+    def on_batch(self, rows, n_rows):
+        self.rows.append(np.frombuffer(rows, dtype=np.float64).reshape(n_rows, -1))
+
+    def on_state(self, state):
+        self.states.append(state)
+
+    def on_trial_end(self):
+        self.ended.set()
+
+    def on_log(self, level, text):
+        self.logs.append((level, text))
+
+
+def make_device(mode="isometric", **kw):
+    cfg = load_config()
+    cfg = dataclasses.replace(cfg, instruments=dataclasses.replace(
+        cfg.instruments, transducer_noise_sd_N=0.0))
+    setup = Setup(mode, 0.2, 0.0, "none", 0.0, 0.0, "zajac")
+    c = contract()
+    out = Recorder()
+    dev = Device(cfg, setup, setup.build(cfg), out, columns=c.sample_columns,
+                 phase_codes=c.phase_codes, realtime_factor=0.0, **kw)
+    return cfg, dev, out
+
+
+def test_device_modules_do_not_import_ros():
+    code = ("import sys, hill_rig_ros.device, hill_rig_ros.device_process, hill_rig_ros.timing; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('rclpy', 'rcl_interfaces', 'std_msgs')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_a_trial_on_device_ticks_reproduces_the_core():
+    """Sim time: start_trial runs the plan from the next tick; every sample 0..N-1 is
+    recorded once, STIM follows the plan's own stim array, the force equals the core's
+    whole-trial simulation within one ADC step, and the state ends 'done' after the
+    last batch with the trial's event timeline."""
+    cfg, dev, out = make_device(batch_size=40)
+    plan = make_plan(0.02, 0.1, 0.15)
+    dev.start()
+    try:
+        ok, msg = dev.start_trial(plan)
+        assert ok and msg == "trial 1 starts at the next tick: 150 samples"
+        assert dev.start_trial(plan) == (False, "trial 1 is running; call ~/reset to abort it first")
+        assert out.ended.wait(10.0)
+    finally:
+        dev.stop()
+    rows = np.concatenate(out.rows)
+    col = {n: rows[:, i] for i, n in enumerate(contract().sample_columns)}
+    np.testing.assert_array_equal(col["k"], np.arange(150))
+    np.testing.assert_array_equal(col["trial"], np.ones(150))
+    np.testing.assert_array_equal(np.diff(col["k_device"]), np.ones(149))
+    np.testing.assert_array_equal(col["stim"], plan.stim_array()[:150])
+    ref = simulate_trial(cfg, "isometric", TrialPlan(0.02, 0.1, None, 0.15))
+    assert np.abs(col["force_N"] - ref.f_mtc_N).max() <= cfg.instruments.transducer_resolution_N
+    assert ref.f_mtc_N.max() > 5.0  # a real twitch, not a flat record
+    assert [len(r) for r in out.rows] == [40, 40, 40, 30]  # the last batch is shorter
+    final = out.states[-1]
+    assert final["status"] == "done" and final["trial"] == 1
+    assert final["events"][0] == {"k": 0, "event": "start"}
+    assert final["events"][-1]["event"] == "done"
+    statuses = [s["status"] for s in out.states]
+    assert statuses.index("running") < statuses.index("done")
+
+
+def test_commands_are_refused_with_reasons_and_counted():
+    _, dev, _ = make_device("concentric")
+    assert dev.set_stim(float("nan"), clamp=False) == "stimulation nan rejected: not finite (kept 0)"
+    assert dev.set_stim(1.5, clamp=True) == "stimulation 1.5 out of [0, 1]: clamped to 1"
+    assert dev.stim == 1.0
+    ok, msg = dev.trigger(False)
+    assert not ok and msg.startswith("release refused: nothing is held")
+    ok, msg = dev.start_trial(make_plan(0.0, 0.1, 0.2, release_s=0.1))
+    assert not ok and "needs quick_release mode" in msg
+    d = dev.diagnostics()
+    assert (d["stim_rejected"], d["stim_clamped"], d["commands_rejected"]) == (1, 1, 2)
+
+
+def test_lateness_percentiles_agree_with_numpy():
+    rng = np.random.default_rng(3)
+    late_ns = (rng.exponential(200e3, 5000)).astype(np.int64)  # ~0.2 ms, a tail past 1 ms
+    s = LatenessStats()
+    for v in late_ns:
+        s.add(int(v))
+    out = s.summarise(s.snapshot(window=True), window=True)
+    us = late_ns // 1000  # the histogram's 1 us bins
+    assert out["lateness_p50_s"] == pytest.approx(np.percentile(us, 50, method="inverted_cdf") * 1e-6)
+    assert out["lateness_p99_s"] == pytest.approx(np.percentile(us, 99, method="inverted_cdf") * 1e-6)
+    assert out["late_ticks"] == int((late_ns > 1_000_000).sum())
+    assert out["ticks_window"] == 5000 and out["late_ticks_window"] == int((us >= 1000).sum())
+    again = s.summarise(s.snapshot(window=True), window=True)
+    assert again["ticks_window"] == 0  # a new window starts empty
