@@ -92,6 +92,14 @@ class RosBench:
         self.spinner = None
         self.node = self.add(rclpy.create_node("ros_test", context=self.ctx))
 
+    @property
+    def DEEP(self):
+        """A reliable, 20000-deep QoS for the test's subscriptions to the 1 kHz streams
+        (passed to the rig too, as ``qos``), so that a missing sample is the rig's fault."""
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        return QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE,
+                          history=HistoryPolicy.KEEP_LAST)
+
     def add(self, node):
         self.nodes.append(node)
         self.executor.add_node(node)

@@ -15,7 +15,6 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from hill_rig_ros.analysis.smoothing import smooth_record  # noqa: E402
 from hill_rig_ros.instruments import Encoder  # noqa: E402
@@ -26,8 +25,6 @@ from hill_rig_ros.nodes.interfaces import contract  # noqa: E402
 pytestmark = pytest.mark.ros
 C = contract()
 T = C.msg_type
-DEEP = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE,
-                  history=HistoryPolicy.KEEP_LAST)
 VARIANT = "serial_damping_force_dependent"
 
 
@@ -42,11 +39,11 @@ class Outputs:
         self.out = {"v": [], "a": [], "f": []}
         sub = ros.node.create_subscription
         sub(T("geometry_msgs/msg/TwistStamped"), "/rig_analysis/velocity",
-            lambda m: self.out["v"].append((_stamp(m), m.twist.linear.z)), DEEP)
+            lambda m: self.out["v"].append((_stamp(m), m.twist.linear.z)), ros.DEEP)
         sub(T("geometry_msgs/msg/AccelStamped"), "/rig_analysis/acceleration",
-            lambda m: self.out["a"].append((_stamp(m), m.accel.linear.z)), DEEP)
+            lambda m: self.out["a"].append((_stamp(m), m.accel.linear.z)), ros.DEEP)
         sub(T("geometry_msgs/msg/WrenchStamped"), "/rig_analysis/force",
-            lambda m: self.out["f"].append((_stamp(m), m.wrench.force.x)), DEEP)
+            lambda m: self.out["f"].append((_stamp(m), m.wrench.force.x)), ros.DEEP)
 
     def arrays(self):
         s = np.array([q[0] for q in self.out["v"]], dtype=np.int64)
@@ -64,8 +61,8 @@ def bench(ros):
 def run_rig_trial(b, input_, **params):
     base = dict(publish_states=True, variant=VARIANT)
     base.update(params)
-    rig = b.rig(qos={"sensor_data": DEEP}, **base)
-    an = b.add(AnalysisNode(context=b.ctx, qos={"sensor_data": DEEP},
+    rig = b.rig(qos={"sensor_data": b.DEEP}, **base)
+    an = b.add(AnalysisNode(context=b.ctx, qos={"sensor_data": b.DEEP},
                             parameter_overrides=b.overrides({"input": input_})))
     rec = b.record()
     enc = input_ == "encoder"
@@ -156,7 +153,7 @@ def test_encoder_input_lost_sample_restarts_the_estimate(bench):
                          variant=VARIANT)
     counts = Encoder().counts(ref.height_m)
     x = counts * 5e-6
-    an = bench.add(AnalysisNode(context=bench.ctx, qos={"sensor_data": DEEP}))
+    an = bench.add(AnalysisNode(context=bench.ctx, qos={"sensor_data": bench.DEEP}))
     epoch = 7_000_000_000
     k0 = 1234
     inst = {"sample_rate_hz": 1000.0, "encoder_counts_per_rev": 20000,
@@ -168,7 +165,7 @@ def test_encoder_input_lost_sample_restarts_the_estimate(bench):
     lift = int(np.argmax(ref.phase == ref.phase[-1]))  # first free sample
     state["events"].append({"k": lift, "event": "free", "phase": "free"})
     pub_state = bench.node.create_publisher(T("std_msgs/msg/String"), "/rig/state", C.qos("latched"))
-    pub_enc = bench.node.create_publisher(T("sensor_msgs/msg/JointState"), "/rig/encoder", DEEP)
+    pub_enc = bench.node.create_publisher(T("sensor_msgs/msg/JointState"), "/rig/encoder", bench.DEEP)
     pub_state.publish(T("std_msgs/msg/String")(data=json.dumps(state)))
     assert bench.spin_until(lambda: an._state is not None and pub_enc.get_subscription_count(), 5.0)
     drop = 300

@@ -21,7 +21,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 from rclpy.context import Context  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.qos import ReliabilityPolicy  # noqa: E402
 
 from hill_rig_ros.instruments import instrument_readings  # noqa: E402
 from hill_rig_ros.model import TrialPlan, load_config, simulate_trial  # noqa: E402
@@ -33,10 +33,6 @@ pytestmark = pytest.mark.ros
 
 C = contract()
 T = C.msg_type
-# Lossless test subscriptions: the rig's per-sample streams get a reliable deep queue
-# passed in (QoS is a constructor argument), so a missing sample is the rig's fault.
-DEEP = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE,
-                  history=HistoryPolicy.KEEP_LAST)
 RES_M = 0.1 / 20000  # Sect. 2.1.1: 20000 counts per revolution of a 100 mm reel
 
 
@@ -101,14 +97,14 @@ def test_parameters_are_declared_as_the_contract_says(ros):
 def test_1khz_stamps_strictly_increasing_without_gaps(ros):
     """Sim rate: every sample of a 0.4 s trial arrives once, stamped exactly 1 ms apart
     on the device clock (per-sample encoder topic, batch record and /clock agree)."""
-    ros.rig(qos={"sensor_data": DEEP, "clock": DEEP}, mode="concentric", load_kg=0.2,
+    ros.rig(qos={"sensor_data": ros.DEEP, "clock": ros.DEEP}, mode="concentric", load_kg=0.2,
             plan_duration_s=0.4, plan_stim_duration_s=0.3)
     col = ros.record()
     stamps, clock = [], []
     ros.node.create_subscription(T("sensor_msgs/msg/JointState"), "/rig/encoder",
-                                 lambda m: stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), DEEP)
+                                 lambda m: stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), ros.DEEP)
     ros.node.create_subscription(T("rosgraph_msgs/msg/Clock"), "/clock",
-                                 lambda m: clock.append(m.clock.sec * 10**9 + m.clock.nanosec), DEEP)
+                                 lambda m: clock.append(m.clock.sec * 10**9 + m.clock.nanosec), ros.DEEP)
     # subscriptions must be matched before the trial starts (the rig is paused till then)
     assert ros.spin_until(lambda: ros.nodes[1].pub_encoder.get_subscription_count() > 0
                           and ros.nodes[1].pub_samples.get_subscription_count() > 0, 5.0)
@@ -187,11 +183,11 @@ def test_encoder_5um_counts_sign_and_exact_timing(ros, mode, load):
     plan = TrialPlan(stim_on_s=0.0, stim_duration_s=0.25, release_s=release, duration_s=0.3)
     ref = simulate_trial(cfg, mode, plan, load_kg=load)
     pos = []
-    ros.rig(qos={"sensor_data": DEEP}, mode=mode, load_kg=load, plan_stim_duration_s=0.25,
+    ros.rig(qos={"sensor_data": ros.DEEP}, mode=mode, load_kg=load, plan_stim_duration_s=0.25,
             plan_duration_s=0.3, plan_release_s=-1.0 if release is None else release,
             publish_states=True)
     ros.node.create_subscription(T("sensor_msgs/msg/JointState"), "/rig/encoder",
-                                 lambda m: pos.append(m.position[0]), DEEP)
+                                 lambda m: pos.append(m.position[0]), ros.DEEP)
     col = ros.record()
     assert ros.spin_until(lambda: ros.nodes[1].pub_encoder.get_subscription_count() > 0, 5.0)
     tab, final = run_trial(ros, col)
