@@ -599,7 +599,22 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
                              "noise_sd": c.sigma, "noise_sd_check": c.sigma_check,
                              "held_out_rmse_base": b, "held_out_rmse_best": e,
                              "gain": (b / e) if b and e else None}
-    findings = []
+    # what the starting point (the parameter file with force-dependent serial damping: for
+    # config/table2.yaml the paper's final model), the fitted base model and the best candidate
+    # get wrong, per curve in numbers (the measured story's statements)
+    from ..measured_story import evaluate, paper_model_discrepancies
+    from ..model import Extensions, Variant
+    from .mechanisms import ModelSpec
+    data_f = {c.name: curve_features(c) for c in curves}
+    stated = {}
+    for key, spec in (("parameter_file_serial_damping_force_dependent",
+                       ModelSpec(config, Variant.SERIAL_DAMPING_FORCE_DEPENDENT, Extensions())),
+                      ("base_fit", base_fit.spec), ("best_fit", best_c.fine.spec if best_c else None)):
+        if spec is not None:
+            rows, lines = paper_model_discrepancies(curves, data_f, evaluate(curves, spec))
+            stated[key] = {"findings": lines, "discrepancies": rows}
+    last = vd.notes[-1] if vd.notes else ""
+    findings = [last if last.startswith(vd.cause) else f"verdict: {vd.cause}"]
     held_rms = {}
     for name, errs in held_by_candidate.items():
         held_rms[name] = {}
@@ -616,6 +631,10 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
         if parts:
             findings.append(f"held-out RMS error, {word} (each group predicted from the others' fit): "
                             + ", ".join(parts))
+    for key, who in (("parameter_file_serial_damping_force_dependent",
+                      "parameter file + force-dependent serial damping"), ("base_fit", "fitted standard Hill model")):
+        if key in stated:
+            findings += [f"{who}, {ln}" for ln in stated[key]["findings"]]
     def pooled(errs, obs):
         v = [errs[c.name] for c in curves if c.observable in obs and errs.get(c.name) is not None]
         return float(np.sqrt(np.mean(np.square(v)))) if v else None
@@ -642,6 +661,7 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
         "goodness_of_fit": api._clean(vd.goodness) if hasattr(api, "_clean") else None,
         "findings": findings, "notes": rk.notes + vd.notes,
         "gain": gain,
+        "stated": stated,
         "curves": per_curve,
         "held_out_rms_by_figure": held_rms,
         "base_fit": {"cost_per_sample": api._num(base_fit.cost_per_sample),
