@@ -204,6 +204,9 @@ def analyze(dataset_dir: str | Path, params: str | Path | None = None, **kwargs)
     penalty : score penalty per mechanism parameter (default ln(N)/N, BIC-like)
     keep : also return the internal objects under the key "_internals" (not JSON)
     """
+    from .curves import analyze_curves, dataset_has_curves  # measured curves (issue 9): lab/curves.py
+    if dataset_has_curves(dataset_dir):
+        return analyze_curves(dataset_dir, params, **kwargs)
     with single_threaded_blas():
         return _analyze(dataset_dir, params, **kwargs)
 

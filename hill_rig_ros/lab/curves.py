@@ -466,6 +466,13 @@ def dataset_curves(dataset_dir) -> list[LabCurve]:
     return load_curves(read_curves(dataset_dir))
 
 
+def dataset_has_curves(dataset_dir) -> bool:
+    """True when the directory holds at least one ``hill-rig-curve/*`` pair."""
+    from ..io.curve import read_curves
+    from pathlib import Path as _Path
+    return _Path(dataset_dir).is_dir() and bool(read_curves(dataset_dir))
+
+
 def _finite(x):
     """JSON-ready copy: numpy scalars -> Python, non-finite numbers -> None."""
     if isinstance(x, dict):
@@ -563,7 +570,8 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
     base_free = free_specs(free_names) + [p for p in nopts.free_specs(config) if p.name not in free_names]
     file_spec = base_spec(config)
     say = progress if callable(progress) else (lambda m: None)
-    with Predictor(observations, workers=workers) as pr:
+    from ._blas import single_threaded_blas
+    with single_threaded_blas(), Predictor(observations, workers=workers) as pr:
         prob = FitProblem(pr, file_spec, base_free, label="base fit (curves)", nuisance=nopts)
         say(f"lab on curves: {len(curves)} curves, {len(trials)} trials, {len(base_free)} parameters")
         base = fit(prob, max_nfev=opts["base_nfev"])
