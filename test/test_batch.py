@@ -132,3 +132,33 @@ def test_cli_options_of_the_batch():
         B.run_cli(p.parse_args(["d1", "d2"]), {})
     with pytest.raises(ValueError, match="use --reports"):
         B.run_cli(p.parse_args(["d1", "d2", "--out", "o", "--report", "r"]), {})
+
+
+def test_hill_rig_analyze_hands_several_datasets_to_the_batch(monkeypatch, tmp_path, capsys):
+    from hill_rig_ros.cli import build_parser
+    seen = {}
+
+    def fake(datasets, out_dir, **kw):
+        seen.update(datasets=list(datasets), out_dir=out_dir, **kw)
+        return [{"dataset": d, "result": f"{out_dir}/x/RESULT.json", "cause": "none", "margin": 1.0,
+                 "n_trials": 3, "seconds": 1.0, "worker": "h:1", "error": None} for d in datasets]
+
+    monkeypatch.setattr(B, "analyze_many", fake)
+    args = build_parser().parse_args(
+        ["analyze", "d1", "d2", "--out", str(tmp_path), "--engine", "dask", "--address", "tcp://h:8786",
+         "--workers", "2", "--effort", "fast", "--free", "F_max_N,A_rel0", "--quiet"])
+    assert args.func(args) == 0
+    assert seen["datasets"] == ["d1", "d2"] and seen["engine"] == "dask"
+    assert seen["address"] == "tcp://h:8786" and seen["lab_workers"] == 2
+    assert seen["effort"] == "fast" and seen["free"] == ["F_max_N", "A_rel0"]
+    assert "json_path" not in seen and "workers" not in seen
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].split()[:3] == ["dataset", "trials", "cause"]
+    # one dataset without batch options: the single run, not the batch
+    single = build_parser().parse_args(["analyze", "d1", "--json", "R.json"])
+    assert not B.is_batch(single) and single.dataset == ["d1"]
+    # an engine that cannot start is a clear error (exit 2), not a traceback
+    monkeypatch.setattr(B, "analyze_many", lambda *a, **k: (_ for _ in ()).throw(
+        ImportError("--engine dask needs Dask distributed")))
+    assert args.func(args) == 2
+    assert "needs Dask distributed" in capsys.readouterr().err

@@ -378,9 +378,15 @@ def run_cli(args, options: Mapping[str, Any]) -> int:
         raise ValueError("--report names one report directory; with several datasets use "
                          "--reports (OUT_DIR/<name>/report/ each)")
     log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    rows = analyze_many(args.dataset, args.out, engine=args.engine, address=args.address,
-                        n_workers=args.cluster_workers, lab_workers=args.workers, report=args.reports,
-                        log=log, **dict(options))
+    try:
+        rows = analyze_many(args.dataset, args.out, engine=args.engine, address=args.address,
+                            n_workers=args.cluster_workers, lab_workers=args.workers,
+                            report=args.reports, log=log, **dict(options))
+    except (ImportError, RuntimeError, OSError) as exc:  # the engine could not start
+        if isinstance(exc, FileNotFoundError):
+            raise
+        print(f"hill-rig analyze: error: {exc}", file=sys.stderr)
+        return 2
     print(format_table(rows))
     print(f"wrote {Path(args.out) / 'summary.json'}")
     return 1 if any(r["error"] for r in rows) else 0

@@ -7,6 +7,8 @@
     hill-rig analyze DATASET_DIR [--params FILE] --json RESULT.json --report REPORT_DIR
                      [--free NAME,NAME,...] [--effort thorough|fast] [--workers N] [--quiet]
                      [--no-nuisance NAME ...] [--metadata-noise] [--tolerance X]
+    hill-rig analyze DIR1 DIR2 ... --out OUT_DIR [--engine local|dask] [--address ADDR]
+                     [--reports] [--cluster-workers N] [options above]   (docs/cluster.md)
     hill-rig make-dataset OUT_DIR [--mechanism NAME] [--magnitude X] [--set NAME=VALUE ...]
                      [--protocol paper|reduced|tiny] [--seed N] [--params FILE]
                      [--base NAME=VALUE ...] [--overwrite]
@@ -39,7 +41,8 @@ def add_subcommands(subparsers) -> None:
     p = subparsers.add_parser("analyze", help="model lab: fit, diagnose, name the cause, extend, measure the gain",
                               description="Run the model lab on a dataset in the recording format "
                                           "(docs/model-lab.md).")
-    p.add_argument("dataset", metavar="DATASET_DIR", help="directory of trials (NAME.csv + NAME.json)")
+    p.add_argument("dataset", metavar="DATASET_DIR", nargs="+",
+                   help="directory of trials (NAME.csv + NAME.json); several: a batch (--out, docs/cluster.md)")
     p.add_argument("--params", metavar="FILE", default=None,
                    help="parameter file with the known quantities and start values (default config/table2.yaml)")
     p.add_argument("--json", metavar="RESULT.json", default=None, help="write the result here")
@@ -60,6 +63,8 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--tolerance", type=float, default=0.5,
                    help="goodness-of-fit tolerance: chi^2 per residual within 1 + X counts as within noise "
                         "(default 0.5)")
+    from .batch import add_arguments as add_batch_arguments
+    add_batch_arguments(p)  # --engine, --address, --out, --reports, --cluster-workers
     p.set_defaults(func=run, lab_command="analyze")
 
     p = subparsers.add_parser("make-dataset", help="write a simulated protocol dataset with a hidden mechanism",
@@ -88,10 +93,13 @@ def run(args) -> int:
         from .api import analyze
         free = None if args.free is None else [s.strip() for s in args.free.split(",") if s.strip()]
         nuisance = {n: False for n in args.no_nuisance} or None
-        res = analyze(args.dataset, params=args.params, free=free, effort=args.effort, workers=args.workers,
-                      progress=None if args.quiet else "bar", json_path=args.json,
-                      report_dir=args.report, nuisance=nuisance, noise_from_data=not args.metadata_noise,
-                      tolerance=args.tolerance)
+        opts = dict(params=args.params, free=free, effort=args.effort, nuisance=nuisance,
+                    noise_from_data=not args.metadata_noise, tolerance=args.tolerance)
+        from .batch import is_batch, run_cli
+        if is_batch(args):  # several datasets: hill_rig_ros.lab.batch
+            return run_cli(args, opts)
+        res = analyze(args.dataset[0], workers=args.workers, progress=None if args.quiet else "bar",
+                      json_path=args.json, report_dir=args.report, **opts)
         g = res["gain"]
         ef = res["explained_fraction"]
         print(f"cause: {res['cause']}  (best candidate {res['best_candidate']}, explained fraction "
