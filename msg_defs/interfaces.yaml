@@ -170,6 +170,7 @@ nodes:
     # (force, force_raw, encoder, encoder_counts, stimulation_applied), read-only,
     # qos_overrides./rig/<topic>.publisher.{reliability,history,depth,durability};
     # default = their profile above (QoSOverridingOptions.with_default_policies()).
+    # The same for rig_analysis' velocity, acceleration and force publishers.
     # Remap for joint-state tools: --ros-args -r /rig/encoder:=/joint_states
     # (launch/rig.launch.py joint_states:=true). docs/ros-interface.md, Outputs.
     parameters:   # declared from here (ParameterDescriptor: description + unit, range, read_only)

@@ -220,3 +220,22 @@ def test_analysis_endpoints_match_the_contract(bench, input_):
         assert pubs[name] == [typ]
     assert {k: v for k, v in subs.items() if k != "/parameter_events"} == \
         {k: [v] for k, v in want_sub.items()}
+
+
+def test_analysis_outputs_take_qos_overrides():
+    """The analysis node's 1 kHz outputs are open to rclpy's QoS overriding parameters."""
+    from rclpy.context import Context
+    from rclpy.qos import ReliabilityPolicy
+    ctx = Context()
+    rclpy.init(context=ctx, args=["analysis_node", "--ros-args", "-p",
+                                  "qos_overrides./rig_analysis/velocity.publisher.depth:=77",
+                                  "-p", "qos_overrides./rig_analysis/force.publisher."
+                                  "reliability:=reliable"])
+    try:
+        an = AnalysisNode(context=ctx)
+        assert an._pub_v.qos_profile.depth == 77
+        assert an._pub_f.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+        assert an._pub_a.qos_profile.depth == C.qos("sensor_data").depth  # the default
+        an.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)

@@ -25,6 +25,7 @@ from typing import Any, Mapping
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from ..analysis.smoothing import force_from_motion
 from ..protocol import rows_from_batch
@@ -100,9 +101,11 @@ class AnalysisNode(Node):
         self._since = None          # ... and where its free phase began
         self.gaps = 0
         self.published = 0
-        self._pub_v = c.create_publisher(self, NODE, "velocity", qos)
-        self._pub_a = c.create_publisher(self, NODE, "acceleration", qos)
-        self._pub_f = c.create_publisher(self, NODE, "force", qos)
+        # 1 kHz outputs: QoS overridable by parameters, like the rig's sensor streams
+        live = {"qos_overriding_options": QoSOverridingOptions.with_default_policies()}
+        self._pub_v = c.create_publisher(self, NODE, "velocity", qos, **live)
+        self._pub_a = c.create_publisher(self, NODE, "acceleration", qos, **live)
+        self._pub_f = c.create_publisher(self, NODE, "force", qos, **live)
         T = c.msg_type
         self._mv = T("geometry_msgs/msg/TwistStamped")()
         self._ma = T("geometry_msgs/msg/AccelStamped")()
