@@ -287,7 +287,7 @@ def section_b(cfg, variants):
     print(f"  {'mode':19s} {'variant':32s} {'samples':>7s} {'sim/wall':>9s} {'sim/cpu':>8s} {'p50 us':>7s} "
           f"{'p99 us':>7s} {'max us':>7s} {'rhs/step':>8s}")
     cases = [("isometric", None), ("concentric", 0.1), ("quick_release", 0.1), ("concentric", 1.8)]
-    worst = float("inf")
+    worst = worst_cpu = float("inf")
     for var in variants:
         for mode, load in cases:
             kw = {} if load is None else {"load_kg": load}
@@ -310,12 +310,17 @@ def section_b(cfg, variants):
             ratio = (stim.size - 1) * 1e-3 / wall
             ratio_cpu = (stim.size - 1) * 1e-3 / cpu
             worst = min(worst, ratio)
+            worst_cpu = min(worst_cpu, ratio_cpu)
             us = costs / 1e3
             name = f"{mode}{'' if load is None else f' {load * 1000:.0f} g'}"
             print(f"  {name:19s} {var:32s} {stim.size:7d} {ratio:8.0f}x {ratio_cpu:7.0f}x {np.percentile(us, 50):7.1f} "
                   f"{np.percentile(us, 99):7.1f} {us.max():7.1f} {rig.stats[0] / (stim.size - 1):8.1f}")
     print(f"  slowest case {worst:.0f}x real time: target >= {STEPPER_TARGET:g}x "
           f"{'met' if worst >= STEPPER_TARGET else 'MISSED'}")
+    # wall time includes the time slices other processes took (max us above); the CPU
+    # time of this process does not: on a loaded machine the two differ by the load
+    print(f"  (slowest in CPU time {worst_cpu:.0f}x; load average {os.getloadavg()[0]:.1f} "
+          f"on {os.cpu_count()} CPUs: a wall-time figure below the CPU one is machine load)")
     return worst
 
 
