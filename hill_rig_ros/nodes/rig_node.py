@@ -1,15 +1,17 @@
 """The rig node: the piglet rig of Günther, Schmitt & Wank (2007, Sect. 2.1, Figs. 1, 3) as
 a 1 kHz ROS 2 device (node name ``rig``).
 
-A dedicated device-loop thread advances the core (``hill_rig_ros.model.Rig.step``) by
-exactly one 1 ms sample per tick and reads the instruments' scalar path
-(``hill_rig_ros.instruments.InstrumentSet.read``); nothing numerical happens here. Every
-sample is stamped with the device clock, epoch + k_device * 1 ms, so late delivery is
-jitter, never a gap or a duplicate in the data.
+A thin adapter: the trial state machine on 1 ms device ticks is
+``hill_rig_ros.device.Device`` (ROS-free; it advances ``model.Rig.step`` by exactly one
+sample per tick and reads ``instruments.InstrumentSet.read``); this node declares the
+parameters, creates the endpoints, turns service calls and messages into Device commands
+and publishes what the Device produces. Every sample is stamped with the device clock,
+epoch + k_device * 1 ms, so late delivery is jitter, never a gap or a duplicate.
 
-Clock (parameter ``realtime_factor``): > 0 paces the loop against CLOCK_MONOTONIC with
-absolute deadlines (clock_nanosleep TIMER_ABSTIME; rclpy timers jitter by milliseconds),
-1.0 = wall clock, stamps from the wall clock at start; 0 runs as fast as possible,
+Clock (parameter ``realtime_factor``): > 0 runs the Device in a process of its own
+(``hill_rig_ros.device_process``), paced against CLOCK_MONOTONIC with absolute deadlines
+(clock_nanosleep TIMER_ABSTIME; rclpy timers jitter by milliseconds), 1.0 = wall clock,
+stamps from the wall clock at start; 0 runs it in a thread here, as fast as possible,
 stamps start at 0 and /clock is published, and the device clock stands still between
 trials (``pause_between_trials``) so rests cost nothing.
 
