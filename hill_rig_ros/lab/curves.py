@@ -527,7 +527,9 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
     Nuisances are off by default: each curve is one trial of its condition, so the per-trial
     F_max factor would be set by its prior alone; a transducer offset and a delay after the
     recorded stimulation have nothing to act on (no raw transducer reading; concentric curves
-    are aligned at lift-off); ``nuisance=None`` fits the lab's default set anyway.
+    are aligned at lift-off); ``nuisance=None`` is "off" too, ``identify.NuisanceOptions()``
+    fits the lab's default set (measured: in sample 25 500 vs 40 800 per point, held out
+    worse in every figure: the extra mass and tau_q went to their bounds).
 
     Returns a dict in the spirit of RESULT.json (``hill-rig-lab-result/1`` keys where they
     apply, plus ``curves``); ``_specs`` holds the fitted base and best-candidate models.
@@ -566,7 +568,8 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
     for n in free_names:
         if n not in BASE_PARAMETERS:
             raise ValueError(f"free parameter {n!r} is unknown; allowed: {', '.join(BASE_PARAMETERS)}")
-    nopts = api._nuisance_options(nuisance)
+    # None (the lab's command line without --no-nuisance) means the curves' default: off
+    nopts = api._nuisance_options("off" if nuisance is None else nuisance)
     base_free = free_specs(free_names) + [p for p in nopts.free_specs(config) if p.name not in free_names]
     file_spec = base_spec(config)
     say = progress if callable(progress) else (lambda m: None)
