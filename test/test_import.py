@@ -217,15 +217,11 @@ def test_foreign_recordings_import_and_round_trip(foreign, tmp_path):
             # position: sign and unit converted, + up as the format says; against the true height
             # within the stated interpolation error + one count (source and re-quantisation)
             assert tr.position_m[:n][np.argmax(np.abs(tr.position_m[:n]))] > 0
-            # the mm column's step (5 um) is detected; resampled positions are written on a step
-            # 10x finer, so the source samples come back exactly (x 10) and rounding adds < 0.25 um
-            assert tr.meta["import"]["position_resolution_source_m"] == pytest.approx(5e-6, rel=1e-6)
-            assert tr.resolution_m == pytest.approx(5e-7, rel=1e-6)
+            assert tr.resolution_m == pytest.approx(5e-6, rel=1e-6)          # detected step of the mm column
             bound = ie["position_m"]["max"]
             assert bound < 0.02 * np.ptp(res.height_m)
-            # against the true height: source quantisation (2.5 um) + the stated bound + rounding
-            assert np.abs(tr.position_m[:n] - res.height_m[:n]).max() <= bound + 2.5e-6 + 2.5e-7 + 1e-12
-            assert np.array_equal(tr.encoder_counts[:n:2], 10 * rd["encoder_counts"][:n:2])
+            assert np.abs(tr.position_m[:n] - res.height_m[:n]).max() <= bound + 5e-6 + 1e-12
+            assert np.array_equal(tr.encoder_counts[:n:2], rd["encoder_counts"][:n:2])
             assert tr.force_N is None                                        # empty column: no readings
     assert trials["qr"].release_time_s == pytest.approx(0.42)
     assert "interpolation_error" in rep.summary() or "error <=" in rep.summary()

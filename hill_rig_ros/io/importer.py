@@ -553,16 +553,6 @@ def recording_to_trial(path: str | os.PathLike, maps: Sequence[ColumnMap] = (), 
                     assumptions.append(f"encoder resolution {res:.6g} m detected as the position column's step")
         x = x - x[0]
         xg = to_grid(x, "position_m")
-        report["position_resolution_source_m"] = res
-        if not on_grid:
-            # resampled positions lie between the source's steps: written on a 10x finer step,
-            # so that rounding adds next to nothing (0.03 of the source step RMS) and the
-            # interpolated source noise stays visible to a noise estimate from the data
-            # (re-quantising at the source step added ~20 % RMS noise that the metadata's
-            # step / sqrt(12) did not account for)
-            res = res / 10.0
-            assumptions.append(f"resampled position written with an encoder step of {res:.4g} m "
-                               f"(the source's step / 10); its noise is the source's, not step / sqrt(12)")
         counts = np.round(xg / res).astype(np.int64)
         counts -= counts[0]
         circ = res * cpr
