@@ -16,7 +16,7 @@
 format: hill-rig-protocol/1
 name: guenther2007_sect2.1.2
 rest_s: 120.0                  # s, rest after every trial (2 min)
-timing:                        # s, per mode; the record lengths are those of config/table2.yaml
+timing:                        # s, per mode (the one definition: hill-rig simulate uses it too)
   isometric:     {stim_on_s: 0.1, stim_duration_s: 2.0, duration_s: 3.0}
   concentric:    {stim_on_s: 0.0, stim_duration_s: 1.0, duration_s: 1.2}
   quick_release: {stim_on_s: 0.0, stim_duration_s: 1.5, release_s: 1.0, duration_s: 1.6}

@@ -67,11 +67,8 @@ instruments:
   transducer_noise_sd_N: 0.01       # N, amplifier noise (standard deviation)
   transducer_compliance_m_per_N: 5.0e-7   # m/N, 0.5 um/N; in line in isometric mode only
 
+# The rig's default start lengths (a trial given no length starts here). The protocol
+# itself (lengths, loads, timing, rests) is defined once, in config/protocol_paper.yaml.
 protocol:
-  isometric_lengths_rel: [0.85, 0.88, 0.91, 0.94, 0.97, 1.00, 1.03, 1.06, 1.08, 1.10]  # 1, l_m / l_m0
-  loads_kg: [0.1, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0, 1.4, 1.8]   # kg
   concentric_start_rel: 0.97        # 1, concentric start length / l_m0
   quick_release_start_rel: 1.0      # 1, quick-release start length / l_m0
-  isometric: {stim_on_s: 0.1, stim_duration_s: 2.0, duration_s: 3.0}
-  concentric: {stim_on_s: 0.0, stim_duration_s: 1.0, duration_s: 1.2}
-  quick_release: {stim_on_s: 0.0, stim_duration_s: 1.5, release_s: 1.0, duration_s: 1.6}

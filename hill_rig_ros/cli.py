@@ -1,8 +1,8 @@
 """`hill-rig`: command line of hill_rig_ros.
 
   hill-rig simulate --mode M [...] --out NAME    one trial in the recording format
-  hill-rig protocol --out DIR [...]              the paper's 48-trial protocol, offline (no ROS)
-  hill-rig main [--out DIR]                      the paper's story end to end (README's main command)
+  hill-rig protocol --out DIR [...]              a protocol (default the paper's 48 trials), offline (no ROS)
+  hill-rig main [--out DIR] [--offline]          the paper's story end to end (README's main command)
   hill-rig analyze / make-dataset                the model lab (see docs/model-lab.md)
 
 Times are seconds from the trial start, lengths metres, masses kilograms.
@@ -14,7 +14,9 @@ import sys
 import time
 from pathlib import Path
 
+from .lab.cli import add_subcommands as add_lab_subcommands
 from .model import Mode, TrialPlan, Variant, load_config
+from .protocol import PROTOCOL_NAMES
 
 MODES = [m.value for m in Mode]
 VARIANTS = [v.value for v in Variant]
@@ -25,17 +27,27 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
                    help="damping variant of the contraction dynamics (default: none)")
     p.add_argument("--params", metavar="FILE", default=None,
                    help="parameter file (default: config/table2.yaml, Table 2 of the paper)")
-    p.add_argument("--seed", type=int, default=0, help="noise seed of the instruments (default 0)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="noise seed (default 0): trial i of a run gets seed * 1000000 + i")
     p.add_argument("--states", action="store_true",
                    help="also write the true model states q, l_ce_m, l_m_m, v_m_m_per_s, f_mtc_N")
 
 
+def _add_protocol_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--protocol", default=None, metavar="NAME|FILE",
+                   help="protocol file (hill-rig-protocol/1) or a shipped one by name: "
+                        + ", ".join(PROTOCOL_NAMES) + " (default paper: config/protocol_paper.yaml)")
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .model import simulate_trial
-    from .sim import record_trial
+    from .protocol import load_protocol, noise_seed_for, record_result
+    from .io.recording import write_trial
     config = load_config(args.params)
     mode = Mode(args.mode)
-    d = config.protocol.plan_defaults(mode)
+    # defaults: the timing (and load) of the paper protocol's first trial in this mode
+    paper = load_protocol(None, l_m0_m=config.rig.l_m0_m)
+    d = next(t for t in paper.trials if t.mode is mode)
     release = args.release_s if args.release_s is not None else d.release_s
     plan = TrialPlan(
         stim_on_s=d.stim_on_s if args.stim_on_s is None else args.stim_on_s,
@@ -45,11 +57,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     )
     if mode is Mode.ISOMETRIC and args.load_kg is not None:
         print("note: --load-kg is ignored in isometric mode", file=sys.stderr)
-    load = None if mode is Mode.ISOMETRIC else (args.load_kg if args.load_kg is not None else config.protocol.loads_kg[0])
-    res = simulate_trial(config, mode, plan, load_kg=load, length_m=args.length_m, variant=Variant(args.variant))
+    load = None if mode is Mode.ISOMETRIC else (args.load_kg if args.load_kg is not None else d.load_kg)
+    res = simulate_trial(config, mode, plan, load_kg=load, length_m=args.length_m,
+                         variant=Variant(args.variant), dense=False)
     out = Path(args.out)
-    path = record_trial(out.parent if str(out.parent) else ".", out.name, res, config, seed=args.seed,
-                        states=args.states, overwrite=True)
+    cols, meta = record_result(res, config, seed=noise_seed_for(args.seed, 1), states=args.states)
+    path = write_trial(out.parent if str(out.parent) else ".", out.name, cols, meta, overwrite=True)
     lift = f", lift-off at {res.lift_off_time_s:.4f} s" if res.lift_off_time_s is not None else ""
     print(f"wrote {path.with_suffix('.csv')} and {path.with_suffix('.json')}: {mode.value}, "
           f"{plan.n_samples} samples, peak force {res.f_mtc_N.max():.3f} N{lift}")
@@ -57,17 +70,19 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_protocol(args: argparse.Namespace) -> int:
-    from .sim import paper_trials, simulate_and_record
+    from .protocol import load_protocol, run_offline
     config = load_config(args.params)
-    trials = paper_trials(config)
+    proto = load_protocol(args.protocol, l_m0_m=config.rig.l_m0_m)
     t0 = time.perf_counter()
 
-    def progress(i, n, name):
-        print(f"[{i:2d}/{n}] {name}", flush=True)
+    def progress(spec, name):
+        print(f"[{spec.index:2d}/{spec.n_trials}] {name}", flush=True)
 
-    simulate_and_record(args.out, trials, config, variant=Variant(args.variant), seed=args.seed,
-                        states=args.states, progress=None if args.quiet else progress)
-    print(f"wrote {len(trials)} trials to {args.out} in {time.perf_counter() - t0:.1f} s")
+    man = run_offline(proto, args.out, config, variant=Variant(args.variant), seed=args.seed,
+                      states=args.states, first=args.first, resume=args.resume,
+                      progress=None if args.quiet else progress)
+    print(f"{len(man['trials'])} of {man['n_trials']} trials of {proto.name} in {args.out} "
+          f"({time.perf_counter() - t0:.1f} s)")
     if args.figure:
         from .figures import protocol_figures
         for f in protocol_figures(args.out, Path(args.out) / "figures"):
@@ -77,7 +92,8 @@ def _cmd_protocol(args: argparse.Namespace) -> int:
 
 def _cmd_main(args: argparse.Namespace) -> int:
     from .story import run_story
-    return run_story(Path(args.out), params=args.params, seed=args.seed, use_ros=not args.no_ros)
+    return run_story(Path(args.out), params=args.params, seed=args.seed, use_ros=not args.offline,
+                     protocol=args.protocol, effort=args.effort)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -99,9 +115,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="NAME", help="output path without suffix: NAME.csv + NAME.json")
     p.set_defaults(func=_cmd_simulate)
 
-    p = sub.add_parser("protocol", help="simulate the paper's 48-trial protocol offline (no ROS)")
+    p = sub.add_parser("protocol", help="simulate a protocol (default the paper's 48 trials) offline (no ROS)")
     _add_model_args(p)
+    _add_protocol_arg(p)
     p.add_argument("--out", required=True, metavar="DIR", help="dataset directory")
+    p.add_argument("--first", type=int, default=None, metavar="N", help="only the first N trials")
+    p.add_argument("--resume", action="store_true", help="skip the trials already complete in DIR")
     p.add_argument("--figure", action="store_true", help="also draw Fig. 5/6/7-like figures into DIR/figures")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_protocol)
@@ -110,16 +129,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/story", metavar="DIR", help="output directory (default results/story)")
     p.add_argument("--params", metavar="FILE", default=None, help="parameter file of the rig's truth")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-ros", action="store_true", help="simulate the protocol offline instead of through ROS")
+    _add_protocol_arg(p)
+    p.add_argument("--offline", "--no-ros", dest="offline", action="store_true",
+                   help="simulate the protocol offline instead of through ROS (byte-identical trials)")
+    p.add_argument("--effort", choices=("thorough", "fast"), default="thorough",
+                   help="model lab effort (default thorough; fast for quick looks)")
     p.set_defaults(func=_cmd_main)
 
     __import__("hill_rig_ros.import_cli", fromlist=["_"]).add_subcommand(sub)  # hill-rig import
-    try:  # the model lab registers its own subcommands (analyze, make-dataset)
-        from .lab.cli import add_subcommands
-    except ImportError:
-        pass
-    else:
-        add_subcommands(sub)
+    add_lab_subcommands(sub)  # the model lab's own subcommands (analyze, make-dataset)
     return ap
 
 
@@ -128,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, OSError) as exc:  # bad input, unreadable file, full / read-only disk
         print(f"hill-rig {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

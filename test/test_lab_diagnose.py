@@ -68,6 +68,6 @@ def test_eigenoscillation_finding_for_missing_serial_damping(tmp_path):
     text = D.findings(trials, disc, data_f, model_f)
     assert any("oscillation" in s and "zeta" in s for s in text), text
     # and the numbers behind it: at 1800 g the data's oscillation decays faster
-    dz = [d for d in disc if d.trial.endswith("concentric_1800g") and d.feature == "damping_ratio"][0]
+    dz = [d for d in disc if "_concentric_1800g" in d.trial and d.feature == "damping_ratio"][0]
     assert dz.data > dz.model + 3 * np.hypot(dz.data_sd, dz.model_sd)
     assert MECHANISMS  # the library is importable alongside

@@ -226,7 +226,8 @@ def test_wrong_format(tmp_path, table2_text):
     assert msg.startswith(f"{p}: not valid YAML:")
     p, msg = _load_error(tmp_path, table2_text.replace("hill_activation: paper", "hill_activation: hill"))
     assert msg == f"{p}: muscle.hill_activation = 'hill' is unknown; allowed: paper, van_soest_bobbert"
-    p, msg = _load_error(tmp_path, table2_text.replace("loads_kg: [0.1,", "loads_kg: [-0.1,"))
+    # the protocol itself lives in config/protocol_paper.yaml; the loader still checks these keys
+    p, msg = _load_error(tmp_path, table2_text.replace("protocol:\n", "protocol:\n  loads_kg: [-0.1, 0.2]\n"))
     assert msg == f"{p}: protocol.loads_kg[0] = -0.1 is out of range; allowed: loads_kg[0] > 0 (kg)"
     missing = str(tmp_path / "nowhere.yaml")
     with pytest.raises(ConfigError) as e:
@@ -250,7 +251,8 @@ def test_protocol_section_not_a_mapping(tmp_path, table2_text, value):
 
 @pytest.mark.parametrize("value", ["-5", ".nan"])
 def test_protocol_times_validated_at_load(tmp_path, table2_text, value):
-    text = table2_text.replace("isometric: {stim_on_s: 0.1", f"isometric: {{stim_on_s: {value}")
+    text = table2_text.replace("protocol:\n", f"protocol:\n  isometric: {{stim_on_s: {value}, "
+                                                "stim_duration_s: 2.0, duration_s: 3.0}\n")
     p = _write(tmp_path, text)
     with pytest.raises(ConfigError, match=re.escape(f"{p}: protocol.isometric.stim_on_s")):
         load_config(p)

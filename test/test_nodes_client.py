@@ -25,7 +25,7 @@ from hill_rig_ros.nodes.experiment_client import ExperimentRunner  # noqa: E402
 from hill_rig_ros.nodes.facade import RigClient, RigRefused  # noqa: E402
 from hill_rig_ros.nodes.interfaces import contract  # noqa: E402
 from hill_rig_ros.nodes.rig_node import RigNode  # noqa: E402
-from hill_rig_ros.protocol import parse_protocol, rows_from_batch  # noqa: E402
+from hill_rig_ros.protocol import noise_seed_for, parse_protocol, rows_from_batch  # noqa: E402
 
 pytestmark = pytest.mark.ros
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
@@ -122,7 +122,7 @@ def test_short_protocol_end_to_end_reads_back_identical(rig, tmp_path):
     trials = read_dataset(tmp_path, include_simulation=True)
     assert [t.name for t in trials] == sorted(runner.written) and len(trials) == 6
     for spec, t in zip(proto.trials, trials):
-        pub = rig.published(t.meta["rig_trial"])
+        pub = rig.published(spec.index)  # a fresh rig: its n-th trial is protocol trial n
         n = int(round(spec.duration_s * 1000))
         assert t.n_samples == n and pub["k"].size == n
         np.testing.assert_array_equal(t.time_s, pub["time_s"])
@@ -139,9 +139,9 @@ def test_short_protocol_end_to_end_reads_back_identical(rig, tmp_path):
             assert t.load_kg == spec.load_kg
         if spec.mode == "quick_release":
             assert t.release_time_s == pytest.approx(0.12, abs=1e-12)
-        assert t.meta["condition"] == spec.condition and t.meta["trial_index"] == spec.index
+        assert t.meta["condition"] == spec.condition and t.meta["trial_index"] == spec.index - 1
         # rig seed 0: the trial's noise seed is 0 * 1000000 + trial (msg_defs contract)
-        assert t.simulation["seed"] == t.meta["rig_trial"]
+        assert t.simulation["seed"] == noise_seed_for(0, spec.index) == spec.index
     # the two concentric repeats are one condition with independent records of it
     conc = [t for t in trials if t.mode == "concentric"]
     assert conc[0].meta["condition"] == conc[1].meta["condition"]
@@ -154,7 +154,8 @@ def test_short_protocol_end_to_end_reads_back_identical(rig, tmp_path):
     assert rig.progress[-1]["n_trials"] == 6 and rig.progress[-1]["time_left_s"] == 0.0
     assert rig.progress[-1]["condition"] == proto.trials[-1].condition
     manifest = json.loads((tmp_path / "manifest.json").read_text())
-    assert manifest["written"] == runner.written
+    assert manifest["trials"] == runner.written and manifest["n_trials"] == 6
+    assert manifest["format"] == "hill-rig-manifest/1" and manifest["acquisition"] == "ros"
 
 
 def test_interrupt_keeps_finished_trials_and_resume_completes(rig, tmp_path):
@@ -197,3 +198,34 @@ def test_facade_live_release_and_refusals(rig, tmp_path):
     with pytest.raises(RigRefused, match="a timed release needs quick_release mode"):
         c.run_trial("concentric", load_kg=0.1, release_s=0.1)
     assert c.rest(120.0) == 0.0  # sim time: rests are skipped
+
+
+@pytest.mark.parametrize("rig", [{"seed": 5, "variant": "serial_damping_force_dependent"}], indirect=True)
+def test_same_seed_gives_byte_identical_trials_offline_and_through_ros(rig, tmp_path):
+    """One acquisition path (issue 7): the protocol through the rig node and the
+    experiment client, and the same protocol through the offline runner, give the same
+    bytes in every trial file. Independent of either: the rig's own published samples
+    (checked above), and the offline files differ as soon as the seed differs."""
+    from hill_rig_ros.model import Variant, load_config
+    from hill_rig_ros.protocol import run_offline
+    proto = parse_protocol(SHORT, l_m0_m=rig.client.l_m0_m)
+    ExperimentRunner(rig.client, proto, tmp_path / "ros", log=lambda line: None).run()
+    cfg = load_config()
+    run_offline(proto, tmp_path / "offline", cfg, variant=Variant.SERIAL_DAMPING_FORCE_DEPENDENT, seed=5)
+    names = sorted(p.name for p in (tmp_path / "ros").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "offline").iterdir())
+    assert len([n for n in names if n.endswith(".csv")]) == proto.n_trials == 6
+    for n in names:
+        if n != "manifest.json":
+            assert (tmp_path / "ros" / n).read_bytes() == (tmp_path / "offline" / n).read_bytes(), n
+    # the manifests say how the trials were made, and nothing else differs
+    ros, off = (json.loads((tmp_path / d / "manifest.json").read_text()) for d in ("ros", "offline"))
+    assert (ros.pop("acquisition"), ros.pop("rig"), off.pop("acquisition"), off.pop("rig")) == \
+        ("ros", "/rig", "offline", None)
+    assert ros == off
+    # the bytes carry the seed: another seed changes the isometric noise
+    run_offline(proto, tmp_path / "other", cfg, variant=Variant.SERIAL_DAMPING_FORCE_DEPENDENT, seed=6)
+    iso = next(n for n in names if n.startswith("001_") and n.endswith(".csv"))
+    assert (tmp_path / "other" / iso).read_bytes() != (tmp_path / "ros" / iso).read_bytes()
+    t = read_trial(tmp_path / "ros" / iso, include_simulation=True)
+    assert t.simulation["seed"] == noise_seed_for(5, 1) == 5_000_001

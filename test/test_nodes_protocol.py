@@ -4,7 +4,6 @@ without rclpy.
 References: the paper's Sect. 2.1.2 protocol as stated in its text (10 isometric lengths,
 9 loads twice in concentric and quick-release mode, 2 s / 1 s / 1.5 s stimulation,
 release 1.0 s after onset, an isometric check at l_0 after each of those two series),
-config/table2.yaml's protocol section (written independently by the core's author),
 the recording format's column list (hill_rig_ros.io.recording) and hand-made batches.
 """
 import math
@@ -52,16 +51,29 @@ def test_paper_protocol_is_48_trials_over_28_conditions():
     assert conc.length_m == pytest.approx(0.97 * L0) and qr.length_m == pytest.approx(L0)
 
 
-def test_paper_protocol_agrees_with_the_parameter_file_defaults():
+def test_paper_protocol_starts_where_the_rig_starts_by_default():
+    """The protocol file is the one definition of the protocol; the parameter file keeps
+    only the rig's default start lengths (Sect. 3.1.2: 0.97 l_0 concentric, l_0 QR), and
+    the protocol's start lengths are those."""
+    from hill_rig_ros.model import Mode, Rig
     cfg = load_config()
-    p = load_protocol(REPO / "config" / "protocol_paper.yaml", l_m0_m=cfg.rig.l_m0_m)
-    iso_L = [t.length_m / cfg.rig.l_m0_m for t in p.trials if t.mode == "isometric" and not t.check]
-    np.testing.assert_allclose(iso_L, cfg.protocol.isometric_lengths_rel, rtol=1e-12)
-    assert tuple(t.load_kg for t in p.trials if t.mode == "concentric")[::2] == cfg.protocol.loads_kg
-    for t in p.trials:
-        d = cfg.protocol.plan_defaults(t.mode)
-        assert (t.stim_on_s, t.stim_duration_s, t.duration_s, t.release_s) == \
-            (d.stim_on_s, d.stim_duration_s, d.duration_s, d.release_s)
+    p = load_protocol("paper", l_m0_m=cfg.rig.l_m0_m)
+    for mode in (Mode.CONCENTRIC, Mode.QUICK_RELEASE):
+        t = next(t for t in p.trials if t.mode is mode)
+        assert t.length_m == pytest.approx(Rig(cfg, mode, load_kg=0.1).length_m, rel=1e-12)
+    assert not {"isometric_lengths_rel", "loads_kg", "isometric"} & set(
+        yaml.safe_load((REPO / "config" / "table2.yaml").read_text())["protocol"])
+
+
+@pytest.mark.parametrize("name,n,modes", [("reduced", 8, {"isometric": 3, "concentric": 3, "quick_release": 2}),
+                                          ("tiny", 3, {"isometric": 1, "concentric": 2})])
+def test_shipped_short_protocols_by_name(name, n, modes):
+    p = load_protocol(name, l_m0_m=L0)
+    assert p.name == name and p.n_trials == n and p.source.endswith(f"protocol_{name}.yaml")
+    assert {m: sum(t.mode == m for t in p.trials) for m in modes} == modes
+    assert all(t.rest_s == 0.0 for t in p.trials)
+    with pytest.raises(ValueError, match="protocol file not found"):
+        load_protocol("no_such_protocol.yaml", l_m0_m=L0)
 
 
 def test_trial_names_sort_in_run_order_and_are_valid_recording_names():

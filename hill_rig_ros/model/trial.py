@@ -111,7 +111,8 @@ def _run(y, phase, P, flags, stim, release_k, rtol, out, phase_out, stats):
             break
         if k > 0 and stim[k] != stim[k - 1]:
             h = math.copysign(min(abs(h), STIM_STEP_H), h)  # see integrate.STIM_STEP_H
-        phase, h = advance(y, k * 1e-3, (k + 1) * 1e-3, stim[k], phase, P, flags, h, rtol, stats)
+        t0 = k * DT  # the interval [t0, t0 + DT] exactly as Rig.step forms it (same event times)
+        phase, h = advance(y, t0, t0 + DT, stim[k], phase, P, flags, h, rtol, stats)
         if not math.isnan(stats[4]) and math.isnan(lift_off):
             lift_off = stats[4]
     return lift_off

@@ -5,10 +5,13 @@ interfaces, and records every trial (Günther, Schmitt & Wank 2007, Sect. 2.1.2)
                       [--wait-rests | --skip-rests] [--states] [--ros-args ...]
 
 Default protocol: config/protocol_paper.yaml (48 trials over 28 conditions). Each finished
-trial is written with hill_rig_ros.io.recording.write_trial (CSV then JSON, both atomic),
-so Ctrl-C or a crash keeps every finished trial and never leaves a half-written one that
-looks complete; ``--resume`` skips the trials already on disk. A trial that comes back
-with samples missing is run again (``--retries``). Progress (trial i of N, condition, time
+trial is written by the acquisition layer's recorder (hill_rig_ros.protocol: CSV then JSON,
+both atomic, and manifest.json), so Ctrl-C, SIGKILL or a crash keeps every finished trial
+and never leaves a half-written one that looks complete; ``--resume`` skips the trials
+already on disk. The output directory is checked (writable, room for the protocol) before
+the first trial. A trial that comes back with samples missing is run again
+(``--retries``); a rig that stops answering ends the run with an error (exit 2) after
+``--timeout`` s. Progress (trial i of N, condition, time
 left) goes to the log and to the latched topic ``~/progress``. Rests are waited on a
 real-time rig and skipped in sim time (rig realtime_factor 0).
 """
@@ -26,15 +29,21 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
-from ..protocol import Protocol, TimeLeft, format_progress, load_protocol, trial_name
+from ..protocol import (PROTOCOL_NAMES, Protocol, Recorder, TimeLeft,
+                        format_progress, load_protocol, trial_name)
 from .facade import RigClient, TrialIncomplete
 from .interfaces import contract
 
 NODE = "experiment_client"
 
 
+class RigLost(RuntimeError):
+    """The rig stopped answering in the middle of a protocol."""
+
+
 class ExperimentRunner:
-    """Runs ``protocol`` on the rig behind ``client`` and writes the trials to ``out_dir``.
+    """Runs ``protocol`` on the rig behind ``client`` and writes the trials to ``out_dir``
+    with the acquisition layer's recorder (hill_rig_ros.protocol.Recorder).
 
     ``wait_rests`` None: wait the rests only on a real-time rig. ``log`` receives the
     progress lines. ``first`` limits the run to the first N trials.
@@ -56,6 +65,12 @@ class ExperimentRunner:
         self.written: list[str] = []
         self.skipped: list[str] = []
         self.retried = 0
+        rig_state = client.state
+        self.recorder = Recorder(self.out_dir, protocol, self.trials,
+                                 seed=rig_state["config"]["seed"], acquisition="ros",
+                                 rig=client.rig, states=states,
+                                 extra={"variant": rig_state["variant"],
+                                        "parameter_file": rig_state["config"]["params_file"]})
         self._pub = contract().create_publisher(client.node, NODE, "progress")
 
     def _progress(self, spec, status: str, left: float) -> None:
@@ -67,32 +82,30 @@ class ExperimentRunner:
             "time_left_s": left}))
         self._pub.publish(msg)
 
-    def _write_manifest(self) -> None:
-        doc = {"format": "hill-rig-manifest/1", "protocol": self.protocol.name,
-               "protocol_file": self.protocol.source, "n_trials": len(self.trials),
-               "written": self.written, "rig": self.client.rig}
-        tmp = self.out_dir / ".manifest.json.tmp"
-        tmp.write_text(json.dumps(doc, indent=2) + "\n")
-        os.replace(tmp, self.out_dir / "manifest.json")
+    def _lost(self, spec, exc: Exception) -> RigLost:
+        n = sum(self.recorder.done(t) for t in self.trials)
+        return RigLost(f"the rig {self.client.rig} stopped answering at trial {spec.index}/"
+                       f"{spec.n_trials} ({exc}); the {n} trial(s) in {self.out_dir} are "
+                       f"complete, rerun with --resume to finish the protocol")
 
     def run(self) -> dict:
         c = self.client
         wait_rests = (c.realtime_factor > 0) if self.wait_rests is None else self.wait_rests
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.recorder.open(resume=self.resume)  # the disk is checked before the first trial
         clock = TimeLeft(wait_rests=wait_rests)
         t_start = time.monotonic()
         for i, spec in enumerate(self.trials):
             name = trial_name(spec)
             left = clock.estimate(self.trials[i:])
-            if self.resume and (self.out_dir / f"{name}.json").is_file():
+            if self.resume and self.recorder.done(spec):
                 self.skipped.append(name)
                 self._progress(spec, "already recorded, skipped", left)
                 continue
             for attempt in range(self.retries + 1):
                 self._progress(spec, "running" if attempt == 0 else f"re-run {attempt}", left)
                 t0 = time.monotonic()
-                c.run(spec)
                 try:
+                    c.run(spec)
                     rec = c.wait_until_done()
                 except TrialIncomplete as exc:
                     self.log(f"trial {spec.index}: {exc}")
@@ -100,14 +113,17 @@ class ExperimentRunner:
                     if attempt == self.retries:
                         raise
                     continue
+                except TimeoutError as exc:
+                    raise self._lost(spec, exc) from None
                 clock.record(spec.duration_s, time.monotonic() - t0)
-                rec.write(self.out_dir, name, states=self.states, overwrite=self.resume)
+                self.recorder.write(spec, rec.columns(states=self.states), rec.meta(),
+                                    overwrite=self.resume)
                 self.written.append(name)
-                self._write_manifest()
                 break
             self._progress(spec, f"recorded {name}", clock.estimate(self.trials[i + 1:]))
             if i + 1 < len(self.trials) and wait_rests:
                 c.rest(spec.rest_s)
+        self.recorder.write_manifest()
         wall = time.monotonic() - t_start
         return {"written": len(self.written), "skipped": len(self.skipped),
                 "retried": self.retried, "wall_s": wall,
@@ -182,7 +198,8 @@ def run_protocol_through_ros(dataset, *, params: str | None = None,
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="experiment_client", description=__doc__.split("\n\n")[0])
     p.add_argument("--protocol", default=None,
-                   help="protocol file (hill-rig-protocol/1); default config/protocol_paper.yaml")
+                   help="protocol file (hill-rig-protocol/1) or a shipped one by name ("
+                        + ", ".join(PROTOCOL_NAMES) + "); default paper: config/protocol_paper.yaml")
     p.add_argument("--out", required=True, help="dataset directory to write the trials to")
     p.add_argument("--rig", default="/rig", help="fully qualified name of the rig node")
     p.add_argument("--first", type=int, default=None, help="run only the first N trials")
@@ -234,8 +251,9 @@ def main(args=None) -> int:
                 pass
         print("experiment_client: interrupted; every finished trial is on disk "
               "(use --resume to continue)", file=sys.stderr)
-    except (ValueError, TimeoutError, TrialIncomplete, FileExistsError) as exc:
-        print(f"experiment_client: {exc}", file=sys.stderr)
+    except (ValueError, TimeoutError, TrialIncomplete, RigLost, OSError) as exc:
+        # bad protocol, lost rig, incomplete trial, existing / read-only / full output
+        print(f"experiment_client: error: {exc}", file=sys.stderr)
         rc = 2
     finally:
         if client is not None:

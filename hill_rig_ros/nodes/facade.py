@@ -19,7 +19,8 @@ parameters through ``/rig/set_parameters_atomically``, the trial through
 ``/rig/start_trial``, the record from ``/rig/samples`` (lossless, reliable batches) and the
 trial's metadata from the latched ``/rig/state``. Live verbs (``release``, ``hold``,
 ``stimulate``) act at the rig's next tick; timed plans (``release_s``) act on the exact
-tick. The pure parts (batch decoding, recording metadata) live in hill_rig_ros.protocol.
+tick. The pure parts (batch decoding, recording metadata) live in the acquisition layer
+hill_rig_ros.protocol, shared with the offline runner.
 """
 from __future__ import annotations
 
@@ -38,7 +39,8 @@ from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from ..protocol import (TrialAssembler, TrialSpec, recording_columns, recording_meta,
+from ..model import Mode
+from ..protocol import (TrialAssembler, TrialSpec, meta_from_rig_state, recording_columns,
                         rows_from_batch)
 from .interfaces import contract
 
@@ -78,8 +80,8 @@ class RecordedTrial:
     spec: TrialSpec | None = None
 
     @property
-    def mode(self) -> str:
-        return self.state["mode"]
+    def mode(self) -> Mode:
+        return Mode(self.state["mode"])
 
     @property
     def n_samples(self) -> int:
@@ -90,17 +92,17 @@ class RecordedTrial:
         return recording_columns(self.table, self.mode, states=states)
 
     def meta(self, **extra: Any) -> dict:
-        m = recording_meta(self.state, spec=self.spec)
+        m = meta_from_rig_state(self.state, spec=self.spec)
         m.update(extra)
         return m
 
     def write(self, directory, name: str, *, states: bool = False, overwrite: bool = False,
               **extra: Any):
-        """Write atomically with hill_rig_ros.io.recording.write_trial; returns the JSON path."""
+        """Write atomically with hill_rig_ros.io.recording.write_trial; returns the JSON path.
+        No time stamp goes into the trial (so a rerun is byte-identical); ``extra`` keys do."""
         from ..io.recording import write_trial
-        created = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-        return write_trial(directory, name, self.columns(states=states),
-                           self.meta(created_utc=created, **extra), overwrite=overwrite)
+        return write_trial(directory, name, self.columns(states=states), self.meta(**extra),
+                           overwrite=overwrite)
 
 
 def _param_msg(name: str, value: Any) -> ParameterMsg:
@@ -314,7 +316,7 @@ class RigClient:
         ``length_m`` None = the mode's default start length; ``release_s`` None = no timed
         release (release live with ``release()``); extra keyword arguments are further
         rig parameters (e.g. variant='serial_damping_force_dependent')."""
-        p: dict[str, Any] = {"mode": mode, "length_m": 0.0 if length_m is None else float(length_m),
+        p: dict[str, Any] = {"mode": Mode(mode).value, "length_m": 0.0 if length_m is None else float(length_m),
                              "plan.stim_on_s": float(stim_on_s),
                              "plan.stim_duration_s": float(stim_duration_s),
                              "plan.duration_s": float(duration_s),
