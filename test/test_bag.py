@@ -22,7 +22,7 @@ from rosbags.typesys import Stores, get_typestore  # noqa: E402
 from hill_rig_ros.io import read_trial, write_trial  # noqa: E402
 from hill_rig_ros.io import bag as B  # noqa: E402
 from hill_rig_ros.model import Mode, TrialPlan, Variant, load_config, simulate_trial  # noqa: E402
-from hill_rig_ros.sim import record_trial  # noqa: E402
+from hill_rig_ros.protocol import record_result  # noqa: E402
 
 STAMP0 = 1_765_000_000_123_000_000  # an epoch-like device clock with a sub-second part
 PERIOD_NS = 1_000_000               # 1 kHz
@@ -41,8 +41,8 @@ def dataset(tmp_path_factory):
                                        (Mode.QUICK_RELEASE, 0.2))):
         res = simulate_trial(cfg, mode, plans[mode], load_kg=load,
                              variant=Variant.SERIAL_DAMPING_FORCE_DEPENDENT)
-        paths[mode.value] = record_trial(d / "csv", f"t{i:02d}_{mode.value}", res, cfg, seed=11 + i,
-                                         extra={"trial_index": i})
+        cols, meta = record_result(res, cfg, seed=11 + i)  # the one recorder (hill_rig_ros.protocol)
+        paths[mode.value] = write_trial(d / "csv", f"t{i:02d}_{mode.value}", cols, {**meta, "trial_index": i})
     bags = {m: B.export_trial_bag(p, d / "bags", stamp0_ns=STAMP0) for m, p in paths.items()}
     return paths, bags
 

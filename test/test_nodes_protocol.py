@@ -96,7 +96,7 @@ BASE = {"format": "hill-rig-protocol/1", "series": [{"mode": "isometric", "lengt
     ({"series": []}, "series must be a non-empty list"),
     ({"series": [{"mode": "eccentric"}]}, "series[0].mode = 'eccentric'; allowed: isometric, concentric, quick_release"),
     ({"series": [{"mode": "concentric", "length_rel": 0.97, "loads_kg": [0.1, -0.2]}]},
-     "series[0].loads_kg = -0.2; allowed: a number with 0 < loads_kg"),
+     "series[0].loads_kg = -0.2 is out of range; allowed: loads_kg > 0 (kg)"),
     ({"series": [{"mode": "concentric", "loads_kg": [0.1]}]}, "give exactly one of length_rel / length_m"),
     ({"series": [{"mode": "quick_release", "length_rel": 1.0, "loads_kg": [0.1]}]},
      "quick_release needs release_s"),

@@ -92,6 +92,9 @@ class ExperimentRunner:
         c = self.client
         wait_rests = (c.realtime_factor > 0) if self.wait_rests is None else self.wait_rests
         self.recorder.open(resume=self.resume)  # the disk is checked before the first trial
+        stale = c.state
+        if stale["status"] in ("running", "starting"):  # e.g. left by a client killed mid-trial
+            self.log(f"the rig was running trial {stale['trial']} of an earlier client: {c.reset()}")
         clock = TimeLeft(wait_rests=wait_rests)
         t_start = time.monotonic()
         for i, spec in enumerate(self.trials):

@@ -14,7 +14,6 @@ experiment client, the recorder and the model lab's dataset generator. No ROS im
 """
 from __future__ import annotations
 
-import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any, Mapping
 
 import yaml
 
+from ..checks import check_number
 from ..model import Mode, TrialPlan
 from .plan import make_plan
 
@@ -129,20 +129,12 @@ def default_protocol_path() -> Path:
     return protocol_path("paper")
 
 
-def _num(where: str, key: str, v: Any, *, lo: float, lo_open: bool = False,
+def _num(where: str, key: str, v: Any, *, unit: str, lo: float, lo_open: bool = False,
          hi: float | None = None) -> float:
-    if isinstance(v, str):
-        try:
-            v = float(v)
-        except ValueError:
-            pass
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-    if ok:
-        ok = (v > lo if lo_open else v >= lo) and (hi is None or v <= hi)
-    if not ok:
-        rng = f"{lo:g} {'<' if lo_open else '<='} {key}" + (f" <= {hi:g}" if hi is not None else "")
-        raise ValueError(f"{where}.{key} = {v!r}; allowed: a number with {rng}")
-    return float(v)
+    """The one number checker (hill_rig_ros.checks) with ``where`` = 'FILE: path'."""
+    file, _, path = where.partition(": ")
+    return check_number(f"{path}.{key}" if path else key, v, unit=unit, lo=lo, lo_open=lo_open,
+                        hi=hi, where=file)
 
 
 def _timing(where: str, raw: Mapping, base: Mapping) -> dict:
@@ -153,9 +145,9 @@ def _timing(where: str, raw: Mapping, base: Mapping) -> dict:
         if key == "release_s" and v is None:
             out[key] = None
         elif key == "stim_level":
-            out[key] = _num(where, key, v, lo=0.0, hi=1.0)
+            out[key] = _num(where, key, v, unit="1", lo=0.0, hi=1.0)
         else:
-            out[key] = _num(where, key, v, lo=0.0, lo_open=key == "duration_s")
+            out[key] = _num(where, key, v, unit="s", lo=0.0, lo_open=key == "duration_s")
     return out
 
 
@@ -170,8 +162,8 @@ def parse_protocol(data: Mapping, *, l_m0_m: float, source: str = "<protocol>") 
     unknown = sorted(set(data) - {"format", "name", "description", "rest_s", "timing", "series"})
     if unknown:
         raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)}")
-    l_m0_m = _num(where, "l_m0_m", l_m0_m, lo=0.0, lo_open=True)
-    rest = _num(where, "rest_s", data.get("rest_s", 0.0), lo=0.0)
+    l_m0_m = _num(where, "l_m0_m", l_m0_m, unit="m", lo=0.0, lo_open=True)
+    rest = _num(where, "rest_s", data.get("rest_s", 0.0), unit="s", lo=0.0)
     timing_raw = data.get("timing") or {}
     timing: dict[str, dict] = {}
     for mode in MODES:
@@ -197,7 +189,8 @@ def parse_protocol(data: Mapping, *, l_m0_m: float, source: str = "<protocol>") 
         if not single and (not isinstance(vals, list) or not vals):
             raise ValueError(f"{w}.{key} must be a non-empty list")
         scale = l_m0_m if key.endswith("_rel") else 1.0
-        return [_num(w, key, v, lo=0.0, lo_open=True) * scale for v in vals]
+        return [_num(w, key, v, unit="1" if key.endswith("_rel") else "m", lo=0.0, lo_open=True) * scale
+                for v in vals]
 
     def add(w: str, s: Mapping, mode: Mode, load: float | None, length: float, repeat: int,
             check: bool, sname: str) -> None:
@@ -215,7 +208,7 @@ def parse_protocol(data: Mapping, *, l_m0_m: float, source: str = "<protocol>") 
         except ValueError as exc:
             raise ValueError(f"{w}: {exc}") from None
         raw_trials.append(dict(series=sname, mode=mode, load_kg=load, length_m=length,
-                               rest_s=_num(w, "rest_s", s.get("rest_s", rest), lo=0.0),
+                               rest_s=_num(w, "rest_s", s.get("rest_s", rest), unit="s", lo=0.0),
                                condition=cond, repeat=repeat, check=check, **t))
 
     allowed_series = {"name", "mode", "lengths_rel", "lengths_m", "length_rel", "length_m",
@@ -247,7 +240,7 @@ def parse_protocol(data: Mapping, *, l_m0_m: float, source: str = "<protocol>") 
                 raise ValueError(f"{w}.loads_kg must be a non-empty list of masses > 0 kg")
             length = length_of(w, s, single=True)[0]
             for load in loads:
-                m = _num(w, "loads_kg", load, lo=0.0, lo_open=True)
+                m = _num(w, "loads_kg", load, unit="kg", lo=0.0, lo_open=True)
                 for r in range(reps):
                     add(w, s, mode, m, length, r + 1, False, sname)
         chk = s.get("check")

@@ -156,6 +156,11 @@ class Recorder:
                 probe.unlink()
             except OSError:
                 pass
+        # temporaries a killed writer left (.NAME.csv.<hex>.tmp, ...): never a trial, removed
+        mine = {trial_name(t) for t in self.trials} | {"manifest"}
+        for p in d.glob(".*.tmp"):
+            if p.name[1:].rsplit(".", 3)[0] in mine:
+                p.unlink(missing_ok=True)
         if not (resume or overwrite):
             there = [trial_name(t) for t in self.trials if self.done(t)]
             if there:
