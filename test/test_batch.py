@@ -17,17 +17,21 @@ pytest.importorskip("distributed")
 
 from hill_rig_ros.lab import batch as B  # noqa: E402
 from hill_rig_ros.lab.api import analyze  # noqa: E402
-from hill_rig_ros.lab.dataset import ProtocolTrial, make_dataset  # noqa: E402
-from hill_rig_ros.model import Mode, TrialPlan  # noqa: E402
+from hill_rig_ros.lab.dataset import make_dataset  # noqa: E402
+from hill_rig_ros.protocol import parse_protocol  # noqa: E402
 
 EFFORT = dict(base_nfev=2, screen_nfev=1, refine_nfev=1, top=1, n_draws=1)
 HIDDEN = [("none", 1), ("serial_damping_force_dependent", 2), ("parallel_damping", 3), ("none", 4)]
 
 
 def _protocol():
-    return [ProtocolTrial(Mode.ISOMETRIC, None, 1.0, TrialPlan(0.05, 0.3, None, 0.4)),
-            ProtocolTrial(Mode.CONCENTRIC, 0.1, None, TrialPlan(0.0, 1.0, None, 0.3)),
-            ProtocolTrial(Mode.CONCENTRIC, 1.0, None, TrialPlan(0.0, 1.0, None, 0.3))]
+    """3 trials: isometric at l_m0, concentric at 100 and 1000 g from 0.97 l_m0."""
+    return parse_protocol({
+        "format": "hill-rig-protocol/1", "name": "batch3",
+        "timing": {"isometric": {"stim_on_s": 0.05, "stim_duration_s": 0.3, "duration_s": 0.4},
+                   "concentric": {"stim_on_s": 0.0, "stim_duration_s": 1.0, "duration_s": 0.3}},
+        "series": [{"mode": "isometric", "lengths_rel": [1.0]},
+                   {"mode": "concentric", "length_rel": 0.97, "loads_kg": [0.1, 1.0]}]}, l_m0_m=0.0615)
 
 
 @pytest.fixture(scope="module")
