@@ -32,14 +32,14 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Mapping
 
 import numpy as np
 
 from ..instruments import instrument_readings
 from ..io import columns_from_result, meta_from_result, write_trial
 from ..model import Config, Mode, TrialPlan, load_config, simulate_trial
-from .dataset import PROTOCOLS, ProtocolTrial
+from ..protocol import Protocol, load_protocol
 from .mechanisms import DEFAULT_FREE, MECHANISMS, NONE, ModelSpec, base_spec, parameter_spec, set_values
 
 __all__ = ["Truth", "OUT_OF_LIBRARY", "draw_truth", "write_truth_dataset", "FatiguePlan"]
@@ -141,12 +141,14 @@ def draw_truth(config: Config, rng: np.random.Generator, mechanism: str | None =
     return t
 
 
-def write_truth_dataset(out_dir: str | Path, truth: Truth, protocol: str | Sequence[ProtocolTrial] = "reduced",
+def write_truth_dataset(out_dir: str | Path, truth: Truth, protocol: str | Path | Protocol = "reduced",
                         seed: int = 0, overwrite: bool = False) -> dict:
     """Simulate ``protocol`` under ``truth`` and write it (nominal load, timing and
     stimulation in the files); returns the manifest (also manifest.json)."""
     config = truth.spec.config
-    trials = PROTOCOLS[protocol](config) if isinstance(protocol, str) else list(protocol)
+    # the one protocol definition (hill_rig_ros.protocol: 'paper', 'reduced', 'tiny' or a file)
+    proto = protocol if isinstance(protocol, Protocol) else load_protocol(protocol, l_m0_m=config.rig.l_m0_m)
+    trials = proto.trials
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise ValueError(f"seed = {seed!r}; allowed: integer >= 0")
     out = Path(out_dir)
@@ -155,7 +157,7 @@ def write_truth_dataset(out_dir: str | Path, truth: Truth, protocol: str | Seque
     names = []
     for i, (pt, ss) in enumerate(zip(trials, seeds)):
         rng = np.random.default_rng(ss)
-        length = None if pt.length_rel is None else pt.length_rel * l_m0
+        length = pt.length_m
         nominal = pt.plan
         plan = FatiguePlan(nominal.stim_on_s + truth.delay_s, nominal.stim_duration_s, nominal.release_s,
                            nominal.duration_s, nominal.stim_level, truth.fatigue_fraction, truth.fatigue_tau_s)
@@ -173,7 +175,7 @@ def write_truth_dataset(out_dir: str | Path, truth: Truth, protocol: str | Seque
         seen.f_mtc_N = res.f_mtc_N + offset + truth.force_noise_sd_N * rng.standard_normal(res.f_mtc_N.size)
         trial_seed = int(ss.generate_state(1)[0])
         readings = instrument_readings(seen, config.instruments, seed=trial_seed)
-        cond = (f"{pt.load_kg * 1e3:.0f}g" if pt.mode is not Mode.ISOMETRIC else f"{pt.length_rel:.2f}lm0")
+        cond = (f"{pt.load_kg * 1e3:.0f}g" if pt.mode is not Mode.ISOMETRIC else f"{pt.length_m / l_m0:.2f}lm0")
         name = f"{i:02d}_{pt.mode.value}_{cond}"
         sim = {"variant": spec.variant.value, "parameter_file": str(config.source) if config.source else None,
                "seed": trial_seed, "truth": truth.as_dict(), "fmax_factor": fmax_factor, "force_offset_N": offset}
