@@ -351,8 +351,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="scheduler of a running Dask cluster, e.g. tcp://host:8786 (default: a "
                         "LocalCluster on this machine)")
     g.add_argument("--out", metavar="OUT_DIR", default=None,
-                   help="several datasets: OUT_DIR/<name>/RESULT.json (and report/ with --report) "
-                        "per dataset, and OUT_DIR/summary.json")
+                   help="several datasets: OUT_DIR/<name>/RESULT.json per dataset and "
+                        "OUT_DIR/summary.json")
     g.add_argument("--reports", action="store_true",
                    help="several datasets: also write each report to OUT_DIR/<name>/report/")
     g.add_argument("--cluster-workers", type=int, default=None, metavar="N",
