@@ -46,7 +46,8 @@ from .recording_schema import (_NAME_RE, COLUMN_UNITS, FORMAT, HIDDEN_KEYS,
                                _column_array)
 
 __all__ = ["BAG_FORMAT", "BAG_COLUMNS", "write_trial_bag", "read_trial_bag",
-           "export_trial_bag", "bag_topics", "stamp0_ns_of_state"]
+           "export_trial_bag", "bag_topics", "stamp0_ns_of_state", "require_rosbags",
+           "remove_stale_staging"]
 
 #: Value of custom_data["hill_rig_ros.format"] in the bags this module writes and reads.
 BAG_FORMAT = "hill-rig-bag/1"
@@ -80,6 +81,25 @@ def _rosbags():
                 CompressionFormat=CompressionFormat, CompressionMode=CompressionMode,
                 Reader=Reader, StoragePlugin=StoragePlugin, Writer=Writer,
                 typestore=get_typestore(Stores.ROS2_KILTED))
+
+
+def require_rosbags() -> None:
+    """ImportError with the install hint unless ``rosbags`` is importable (for callers
+    that check before a long run rather than at its first trial)."""
+    _rosbags()
+
+
+def remove_stale_staging(directory: str | os.PathLike) -> list[Path]:
+    """Remove the temporary folders (``.NAME.<hex>.tmp``, ``.NAME.<hex>.old``) that a
+    killed :func:`write_trial_bag` left in ``directory``; never a bag. Returns them."""
+    d = Path(directory)
+    gone = []
+    if d.is_dir():
+        for p in d.iterdir():
+            if p.is_dir() and p.name.startswith(".") and p.name.endswith((".tmp", ".old")):
+                shutil.rmtree(p, ignore_errors=True)
+                gone.append(p)
+    return gone
 
 
 def bag_topics(rig: str = "/rig") -> dict[str, dict]:

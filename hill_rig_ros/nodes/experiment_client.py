@@ -2,7 +2,7 @@
 interfaces, and records every trial (Günther, Schmitt & Wank 2007, Sect. 2.1.2).
 
     experiment_client [--protocol FILE] --out DIR [--rig /rig] [--first N] [--resume]
-                      [--wait-rests | --skip-rests] [--states] [--ros-args ...]
+                      [--wait-rests | --skip-rests] [--states] [--bag] [--ros-args ...]
 
 Default protocol: config/protocol_paper.yaml (48 trials over 28 conditions). Each finished
 trial is written by the acquisition layer's recorder (hill_rig_ros.protocol: CSV then JSON,
@@ -46,12 +46,13 @@ class ExperimentRunner:
     with the acquisition layer's recorder (hill_rig_ros.protocol.Recorder).
 
     ``wait_rests`` None: wait the rests only on a real-time rig. ``log`` receives the
-    progress lines. ``first`` limits the run to the first N trials.
+    progress lines. ``first`` limits the run to the first N trials. ``bags``: each trial
+    also as a rosbag2 (MCAP) folder in ``out_dir/bags/`` (docs/recording-format.md §8).
     """
 
     def __init__(self, client: RigClient, protocol: Protocol, out_dir, *,
                  wait_rests: bool | None = None, resume: bool = False, states: bool = False,
-                 retries: int = 1, first: int | None = None,
+                 retries: int = 1, first: int | None = None, bags: bool = False,
                  log: Callable[[str], None] = print):
         self.client = client
         self.protocol = protocol
@@ -68,7 +69,7 @@ class ExperimentRunner:
         rig_state = client.state
         self.recorder = Recorder(self.out_dir, protocol, self.trials,
                                  seed=rig_state["config"]["seed"], acquisition="ros",
-                                 rig=client.rig, states=states,
+                                 rig=client.rig, states=states, bags=bags,
                                  extra={"variant": rig_state["variant"],
                                         "parameter_file": rig_state["config"]["params_file"]})
         self._pub = contract().create_publisher(client.node, NODE, "progress")
@@ -120,7 +121,7 @@ class ExperimentRunner:
                     raise self._lost(spec, exc) from None
                 clock.record(spec.duration_s, time.monotonic() - t0)
                 self.recorder.write(spec, rec.columns(states=self.states), rec.meta(),
-                                    overwrite=self.resume)
+                                    overwrite=self.resume, rig_state=rec.state)
                 self.written.append(name)
                 break
             self._progress(spec, f"recorded {name}", clock.estimate(self.trials[i + 1:]))
@@ -136,11 +137,14 @@ class ExperimentRunner:
 def run_protocol_through_ros(dataset, *, params: str | None = None,
                              variant: str = "serial_damping_force_dependent", seed: int = 0,
                              protocol: str | None = None, first: int | None = None,
-                             log: Callable[[str], None] = print, isolated: bool = True) -> dict:
+                             log: Callable[[str], None] = print, isolated: bool = True,
+                             bags: bool = True) -> dict:
     """Run a protocol (default the paper's) through a rig node and the experiment client
     in this process, as fast as possible (realtime_factor 0), writing the trials to
-    ``dataset``. ``isolated``: a private Context with discovery range OFF, so no other
-    ROS graph on the machine sees it or disturbs it. Returns the runner's summary."""
+    ``dataset`` (and, ``bags``, as rosbag2 folders to ``dataset/bags/``: on by default,
+    this is the main job's path). ``isolated``: a private Context with discovery range
+    OFF, so no other ROS graph on the machine sees it or disturbs it. Returns the
+    runner's summary."""
     import threading
 
     from rclpy.context import Context
@@ -184,7 +188,7 @@ def run_protocol_through_ros(dataset, *, params: str | None = None,
         proto = load_protocol(protocol, l_m0_m=client.l_m0_m)
         log(f"protocol {proto.name}: {proto.n_trials} trials over {len(proto.conditions)} "
             f"conditions through ROS (rig node + experiment client, sim time)")
-        return ExperimentRunner(client, proto, dataset, first=first, log=log).run()
+        return ExperimentRunner(client, proto, dataset, first=first, bags=bags, log=log).run()
     finally:
         if client is not None:
             client.close()
@@ -216,6 +220,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="never wait the rests")
     p.add_argument("--states", action="store_true",
                    help="also record the true model states (rig needs publish_states:=true)")
+    p.add_argument("--bag", action="store_true",
+                   help="also write each trial as a rosbag2 (MCAP) folder in OUT/bags/ "
+                        "(docs/recording-format.md section 8; needs the extra [bag])")
     p.add_argument("--timeout", type=float, default=15.0, help="discovery / service timeout, s")
     return p
 
@@ -240,7 +247,8 @@ def main(args=None) -> int:
             f"-> {opts.out}")
         runner = ExperimentRunner(client, protocol, opts.out, wait_rests=opts.wait_rests,
                                   resume=opts.resume, states=opts.states,
-                                  retries=opts.retries, first=opts.first, log=log)
+                                  retries=opts.retries, first=opts.first, bags=opts.bag,
+                                  log=log)
         summary = runner.run()
         log(f"done: {summary['written']} trials written, {summary['skipped']} skipped, "
             f"{summary['retried']} re-runs; {summary['sim_s']:.1f} s of trials in "
@@ -254,7 +262,7 @@ def main(args=None) -> int:
                 pass
         print("experiment_client: interrupted; every finished trial is on disk "
               "(use --resume to continue)", file=sys.stderr)
-    except (ValueError, TimeoutError, TrialIncomplete, RigLost, OSError) as exc:
+    except (ValueError, TimeoutError, TrialIncomplete, RigLost, OSError, ImportError) as exc:
         # bad protocol, lost rig, incomplete trial, existing / read-only / full output
         print(f"experiment_client: error: {exc}", file=sys.stderr)
         rc = 2

@@ -31,6 +31,8 @@ MANIFEST_FORMAT = "hill-rig-manifest/1"
 #: (isometric rows with force and ADC code are ~35 bytes; the true states add ~100).
 _BYTES_PER_ROW = 48
 _BYTES_PER_ROW_STATES = 160
+#: ... and of a trial's rosbag2 folder (zstd MCAP: ~120 bytes per isometric sample measured)
+_BYTES_PER_ROW_BAG = 160
 
 
 class OutputError(OSError):
@@ -110,12 +112,15 @@ class Recorder:
     goes into the manifest as given (e.g. the hidden mechanism of a lab dataset).
     ``open()`` checks the directory before the first trial; ``write`` raises
     OutputError naming the trial when the disk refuses it (the trials before it stay
-    intact).
+    intact). ``bags``: also write each trial as a rosbag2 (MCAP) folder
+    ``out_dir/bags/NAME/`` (hill_rig_ros.io.bag), before its CSV pair, so the JSON written
+    last still marks the complete trial.
     """
 
     def __init__(self, out_dir, protocol: Protocol, trials: Sequence[TrialSpec] | None = None, *,
                  seed: int | None, acquisition: str, rig: str | None = None,
-                 states: bool = False, extra: Mapping[str, Any] | None = None):
+                 states: bool = False, bags: bool = False,
+                 extra: Mapping[str, Any] | None = None):
         self.out_dir = Path(out_dir)
         self.protocol = protocol
         self.trials = tuple(protocol.trials if trials is None else trials)
@@ -123,6 +128,7 @@ class Recorder:
         self.acquisition = acquisition
         self.rig = rig
         self.states = states
+        self.bags = bool(bags)
         self.extra = dict(extra or {})
 
     def path(self, spec: TrialSpec) -> Path:
@@ -137,6 +143,10 @@ class Recorder:
         has room for the whole run (OutputError with the reason otherwise), and that it
         holds none of the run's trials unless resuming or overwriting (FileExistsError)."""
         d = self.out_dir
+        if self.bags:  # the missing extra is an error now, not at the first trial
+            from ..io.bag import remove_stale_staging, require_rosbags
+            require_rosbags()
+            remove_stale_staging(d / "bags")
         try:
             d.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -166,7 +176,8 @@ class Recorder:
             if there:
                 raise FileExistsError(f"{d} already holds {len(there)} trial(s) of this run "
                                       f"({there[0]}, ...); resume or choose another directory")
-        per_row = _BYTES_PER_ROW_STATES if self.states else _BYTES_PER_ROW
+        per_row = (_BYTES_PER_ROW_STATES if self.states else _BYTES_PER_ROW) + \
+            (_BYTES_PER_ROW_BAG if self.bags else 0)
         need = sum(t.plan.n_samples * per_row + 4096 for t in self.trials
                    if overwrite or not self.done(t))
         free = shutil.disk_usage(d).free
@@ -176,10 +187,19 @@ class Recorder:
                                             f"{need / 1e6:.2f} MB")
 
     def write(self, spec: TrialSpec, columns: Mapping[str, Any], meta: Mapping[str, Any], *,
-              overwrite: bool = False) -> Path:
-        """Write one trial (atomically) and the manifest; returns the JSON path."""
+              overwrite: bool = False, rig_state: Mapping[str, Any] | None = None) -> Path:
+        """Write one trial (atomically) and the manifest; returns the JSON path.
+        ``rig_state``: the rig's final state of the trial (device stamps of the bag)."""
         name = trial_name(spec)
         try:
+            if self.bags:
+                from ..io.bag import stamp0_ns_of_state, write_trial_bag
+                if self.done(spec) and not overwrite:
+                    raise FileExistsError(f"{self.path(spec)} exists (the trial is recorded)")
+                # a bag without its trial's JSON is from an interrupted write: replaced
+                write_trial_bag(self.out_dir / "bags", name, columns, meta, overwrite=True,
+                                stamp0_ns=0 if rig_state is None else stamp0_ns_of_state(rig_state),
+                                rig_state=rig_state, rig=self.rig or "/rig")
             path = write_trial(self.out_dir, name, columns, meta, overwrite=overwrite)
             self.write_manifest()
         except OSError as exc:
