@@ -397,3 +397,26 @@ def test_command_line(tmp_path, capsys):
     assert read_dataset(tmp_path / "u")[0].encoder_counts[-1] == 39
     assert main(args[:-2] + ["--map", "position=pos_mm:furlong"]) == 2
     assert "unknown unit 'furlong'" in capsys.readouterr().err
+
+
+def test_a_dataset_may_mix_trials_and_curves(digitized, tmp_path):
+    """Curves and trials side by side: read_items returns both, the trial reader only the
+    trials and no warning about the curves; a broken curve is an error naming its file."""
+    import shutil
+    import warnings
+    out, _ = digitized
+    mixed = tmp_path / "mixed"
+    shutil.copytree(out, mixed)
+    good = _write(tmp_path / "a.csv", "\n".join([HEAD] + _good_rows()) + "\n")
+    import_dataset([good], tmp_path / "t", source_format="columns", maps=MAP, mode="concentric", load_kg=0.1,
+                   length_m=0.0597)
+    for f in (tmp_path / "t").glob("a.*"):
+        shutil.copy(f, mixed / f.name)
+    trials, curves = read_items(mixed)
+    assert [t.name for t in trials] == ["a"] and len(curves) == 21
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert [t.name for t in read_dataset(mixed)] == ["a"]
+    (mixed / "i100_isometric.csv").write_text("time_s,force_N\n0.1,1.0\n0.2,x\n0.3,2.0\n")
+    with pytest.raises(ValueError, match=r"i100_isometric"):
+        read_items(mixed)
