@@ -18,7 +18,6 @@ from .lab.cli import add_subcommands as add_lab_subcommands
 from .model import Mode, TrialPlan, Variant, load_config
 from .protocol import PROTOCOL_NAMES
 
-MODES = [m.value for m in Mode]
 VARIANTS = [v.value for v in Variant]
 
 
@@ -102,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("simulate", help="simulate one trial and write it in the recording format")
-    p.add_argument("--mode", required=True, choices=MODES)
+    p.add_argument("--mode", required=True, choices=[m.value for m in Mode])
     p.add_argument("--load-kg", type=float, default=None,
                    help="load mass (kg; concentric / quick-release; default 0.1; ignored in isometric mode)")
     p.add_argument("--length-m", type=float, default=None,

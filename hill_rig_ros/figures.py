@@ -9,11 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .model import Mode
+
 
 def _smooth(trial):
     """Encoder position smoothed as the paper did (the release is an onset with free acceleration)."""
     from .analysis.smoothing import smooth_record
-    onset = trial.release_time_s if trial.mode == "quick_release" else None
+    onset = trial.release_time_s if trial.mode == Mode.QUICK_RELEASE else None
     return smooth_record(trial.time_s, trial.position_m, onset_s=onset)
 
 
@@ -50,7 +52,7 @@ def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]
     fig, ax = plt.subplots(figsize=(7, 4.5))
     seen = set()
     for tr in trials:
-        if tr.mode != "concentric" or tr.load_kg in seen:
+        if tr.mode != Mode.CONCENTRIC or tr.load_kg in seen:
             continue
         seen.add(tr.load_kg)
         t, v = _velocity(tr)
@@ -66,7 +68,7 @@ def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]
     fig, ax = plt.subplots(figsize=(7, 4.5))
     seen = set()
     for tr in trials:
-        if tr.mode != "quick_release" or tr.load_kg in seen:
+        if tr.mode != Mode.QUICK_RELEASE or tr.load_kg in seen:
             continue
         seen.add(tr.load_kg)
         sm = _smooth(tr)
@@ -82,7 +84,7 @@ def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for tr in trials:
-        if tr.mode != "isometric" or tr.force_N is None:
+        if tr.mode != Mode.ISOMETRIC or tr.force_N is None:
             continue
         ax.plot(tr.time_s, tr.force_N, lw=0.8, label=f"{tr.mtc_length_m * 1e3:.1f} mm")
     paths.append(_finish(plt, fig, ax, out / "fig7_isometric_force.png", "time (s)", "transducer force (N)", "Isometric contractions (cf. Fig. 7)",

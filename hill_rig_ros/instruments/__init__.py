@@ -16,6 +16,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..model.parameters import Mode
 from .encoder import MODES, Encoder, has_reel, normalise_mode
 from .strain_gauge import (DEFAULT_COMPLIANCE_M_PER_N, DEFAULT_NOISE_SD_N, DEFAULT_RANGE_N,
                            DEFAULT_RESOLUTION_N, StrainGauge)
@@ -28,7 +29,7 @@ __all__ = ["Encoder", "StrainGauge", "InstrumentSet", "Reading", "instrument_rea
 
 def has_transducer(mode: Any) -> bool:
     """True where the force transducer is in line (isometric mode only, Fig. 1)."""
-    return normalise_mode(mode) == "isometric"
+    return normalise_mode(mode) is Mode.ISOMETRIC
 
 
 class Reading(NamedTuple):

@@ -35,28 +35,28 @@ from typing import Any
 import numpy as np
 
 from ..checks import check_number
+from ..model.parameters import Mode
 
 __all__ = ["Encoder", "MODES", "normalise_mode", "has_reel"]
 
-#: Recording modes (string values of hill_rig_ros.model.Mode).
-MODES = ("isometric", "concentric", "quick_release")
+#: The modes' names (values of the one Mode Enum, hill_rig_ros.model.Mode).
+MODES = tuple(m.value for m in Mode)
 
 
-def normalise_mode(mode: Any) -> str:
-    """Return the mode's string value ('isometric', 'concentric', 'quick_release').
-
-    Accepts the strings or any Enum whose ``.value`` is one of them (e.g.
-    ``hill_rig_ros.model.Mode``); anything else is a ValueError.
+def normalise_mode(mode: Any) -> Mode:
+    """The ``Mode`` of ``mode``: a Mode, its value ('isometric', 'concentric',
+    'quick_release') or any Enum with such a value; anything else is a ValueError.
+    (Mode is a str Enum: it compares equal to its value.)
     """
     value = getattr(mode, "value", mode)
     if not isinstance(value, str) or value not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-    return value
+    return Mode(value)
 
 
 def has_reel(mode: Any) -> bool:
     """True where the set-up has the reel and encoder (concentric, quick_release)."""
-    return normalise_mode(mode) != "isometric"
+    return normalise_mode(mode) is not Mode.ISOMETRIC
 
 
 class Encoder:

@@ -39,6 +39,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..model.parameters import Mode
 from .recording_result import columns_from_result, meta_from_result
 # INTEGER_COLUMNS, NULLABLE_COLUMNS: public names of the format, kept importable from here
 from .recording_schema import (_HEAD_KEYS, _NAME_RE, _TAIL_KEYS, COLUMN_UNITS, FORMAT,
@@ -245,7 +246,8 @@ class Trial:
         return self.path.with_name(self.name + ".json")
 
     # metadata
-    mode = _item("meta", "mode", "'isometric', 'concentric' or 'quick_release'.")
+    mode = property(lambda self: Mode(self.meta["mode"]),
+                    doc="The trial's Mode (a str Enum: equal to 'isometric', 'concentric', 'quick_release').")
     load_kg = _item("meta", "load_kg", "Load mass, kg (None in isometric mode).")
     mtc_length_m = _item("meta", "mtc_length_m", "MTC length, m: fixed length (isometric) or start length.")
     release_time_s = _item("meta", "release_time_s",
@@ -294,7 +296,7 @@ class Trial:
 
     def __repr__(self) -> str:
         load = "" if self.load_kg is None else f", load_kg={self.load_kg!r}"
-        return (f"Trial({self.name!r}, mode={self.mode!r}{load}, "
+        return (f"Trial({self.name!r}, mode={self.mode.value!r}{load}, "
                 f"n_samples={self.n_samples}, path={str(self.path)!r})")
 
 

@@ -6,6 +6,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..model.parameters import Mode
 from .recording_schema import FORMAT, STATE_COLUMNS
 
 
@@ -35,13 +36,13 @@ def meta_from_result(result: Any, instruments: Any, *, simulation: Mapping | Non
     block saying what produced the trial (at least variant, parameter_file, seed);
     ``extra`` keys (e.g. trial_index, condition, created_utc) are added as given.
     """
-    mode = getattr(result.mode, "value", result.mode)
+    mode = Mode(result.mode)
     meta: dict[str, Any] = {
         "format": FORMAT,
-        "mode": mode,
-        "load_kg": None if mode == "isometric" else result.load_kg,
+        "mode": mode.value,
+        "load_kg": None if mode is Mode.ISOMETRIC else result.load_kg,
         "mtc_length_m": result.length_m,
-        "release_time_s": result.release_time_s if mode == "quick_release" else None,
+        "release_time_s": result.release_time_s if mode is Mode.QUICK_RELEASE else None,
         "sample_rate_hz": instruments.sample_rate_hz,
         "encoder": {"counts_per_rev": instruments.encoder_counts_per_rev,
                     "reel_circumference_m": instruments.reel_circumference_m},

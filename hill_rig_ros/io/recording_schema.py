@@ -18,6 +18,7 @@ import numpy as np
 
 from ..checks import check_choice, check_number
 from ..instruments.encoder import MODES
+from ..model.parameters import Mode
 
 #: Value of the JSON "format" key this module writes and reads.
 FORMAT = "hill-rig-trial/1"
@@ -113,18 +114,18 @@ def _check_meta(meta: Mapping, where: str) -> dict:
     fmt = _get(m, "format", where)
     if fmt != FORMAT:
         raise ValueError(f"{where}: unsupported format {fmt!r} (this reader reads {FORMAT!r})")
-    mode = check_choice("mode", _get(m, "mode", where), MODES, where=where)
-    if mode == "isometric":
+    mode = Mode(check_choice("mode", _get(m, "mode", where), MODES, where=where))
+    if mode is Mode.ISOMETRIC:
         if _get(m, "load_kg", where) is not None:
             raise ValueError(f"{where}: key 'load_kg' must be null in isometric mode, "
                              f"got {m['load_kg']!r}")
     else:
         _number(m, "load_kg", where, unit="kg", lo=0.0, lo_open=True)
     _number(m, "mtc_length_m", where, unit="m", lo=0.0, lo_open=True)
-    if mode == "quick_release":
+    if mode is Mode.QUICK_RELEASE:
         _number(m, "release_time_s", where, unit="s", lo=0.0)
     elif _get(m, "release_time_s", where) is not None:
-        raise ValueError(f"{where}: key 'release_time_s' must be null in {mode} mode, "
+        raise ValueError(f"{where}: key 'release_time_s' must be null in {mode.value} mode, "
                          f"got {m['release_time_s']!r}")
     _number(m, "sample_rate_hz", where, unit="Hz", lo=0.0, lo_open=True)
     _number(m, "encoder.counts_per_rev", where, integer=True, lo=1)

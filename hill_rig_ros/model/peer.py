@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .parameters import Mode
+
 __all__ = [
     "PEER_DIR_ENV", "PeerData", "find_peer_dir", "load_peer", "cubic_interp", "Deviation",
     "concentric_deviation", "quick_release_deviation", "isometric_deviation", "equivalent_step_times",
@@ -354,20 +356,20 @@ def compare(config=None, variants=None, peer: PeerData | None = None) -> list[di
         for m, (t, v) in peer.concentric.items():
             r = simulate_trial(config, Mode.CONCENTRIC, load_kg=m, variant=var)
             d = concentric_deviation(r.time_s, r.v_m_m_per_s, r.lift_off_time_s, t, v)
-            rows.append(dict(kind="concentric", variant=var.value, condition=f"{m * 1000:.0f} g", dev=d))
+            rows.append(dict(kind=Mode.CONCENTRIC, variant=var.value, condition=f"{m * 1000:.0f} g", dev=d))
         l_start = quick_release_start_length(config, f_start, var)
         for m, (v, f) in peer.quick_release.items():
             r = simulate_trial(config, Mode.QUICK_RELEASE, load_kg=m, length_m=l_start, variant=var)
             d = quick_release_deviation(r.time_s, r.v_m_m_per_s, r.f_mtc_N, r.release_time_s, v, f)
             d_all = quick_release_deviation(r.time_s, r.v_m_m_per_s, r.f_mtc_N, r.release_time_s, v, f,
                                             branch="all")
-            rows.append(dict(kind="quick_release", variant=var.value, condition=f"{m * 1000:.0f} g", dev=d,
+            rows.append(dict(kind=Mode.QUICK_RELEASE, variant=var.value, condition=f"{m * 1000:.0f} g", dev=d,
                              whole=d_all, start_rel=l_start / config.rig.l_m0_m))
         for rel, (t, f) in peer.isometric.items():
             r = simulate_trial(iso_cfg, Mode.ISOMETRIC, iso_plan, length_m=rel * config.rig.l_m0_m, variant=var)
             d = isometric_deviation(r.time_s, r.f_mtc_N, t, f)
             relax = isometric_deviation(r.time_s, r.f_mtc_N, t, f, t_from=ISO_ACTIVE_END_S, t_to=t[-1])
-            rows.append(dict(kind="isometric", variant=var.value, condition=f"{rel:.2f} l_m0", dev=d,
+            rows.append(dict(kind=Mode.ISOMETRIC, variant=var.value, condition=f"{rel:.2f} l_m0", dev=d,
                              relax=relax, passive_pct=100.0 * (r.f_mtc_N[0] - f[0]) / d.peer_peak))
     return rows
 
@@ -378,13 +380,13 @@ def format_table(rows: list[dict]) -> str:
              "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | --- |"]
     for r in rows:
         d = r["dev"]
-        unit = "N" if r["kind"] == "isometric" else "m/s"
+        unit = "N" if r["kind"] is Mode.ISOMETRIC else "m/s"
         note = ""
-        if r["kind"] == "quick_release":
+        if r["kind"] is Mode.QUICK_RELEASE:
             w = r["whole"]
             note = (f"start {r['start_rel']:.5f} l_m0; whole common path ({w.n}/{w.n_peer} pts): "
                     f"max {w.max_pct:.1f} %, RMS {w.rms_pct:.1f} %")
-        elif r["kind"] == "isometric":
+        elif r["kind"] is Mode.ISOMETRIC:
             note = (f"passive {r['passive_pct']:+.2f} %; relaxation max {r['relax'].max_pct:.1f} %, "
                     f"RMS {r['relax'].rms_pct:.1f} %")
         lines.append(f"| {r['kind']} | {r['variant']} | {r['condition']} | {d.peer_peak:.4g} {unit} | "

@@ -28,13 +28,14 @@ from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from ..analysis.smoothing import force_from_motion
+from ..model import Mode
 from ..protocol import rows_from_batch
 from .interfaces import contract
 from .runner import spin_node
 
 NODE = "rig_analysis"
 _FREE = "free"
-_INITIAL_PHASE = {"isometric": "clamped", "concentric": "resting", "quick_release": "held"}
+_INITIAL_PHASE = {Mode.ISOMETRIC: "clamped", Mode.CONCENTRIC: "resting", Mode.QUICK_RELEASE: "held"}
 
 
 def make_estimator(sample_rate_hz: float, resolution_m: float):
@@ -148,7 +149,7 @@ class AnalysisNode(Node):
     def _encoder_sample(self, kd: int, x: float) -> None:
         s = self._state
         k0 = s.get("k_device0")
-        if s["mode"] == "isometric":
+        if Mode(s["mode"]) is Mode.ISOMETRIC:
             return
         if k0 is None or kd < k0 or (s["plan"] and kd - k0 >= s["plan"]["n_samples"]):
             self._raw.append((kd, x))  # not (yet) known to belong to a trial
@@ -159,7 +160,7 @@ class AnalysisNode(Node):
 
     def _on_samples(self, msg) -> None:
         s = self._state
-        if s is None or s["mode"] == "isometric":
+        if s is None or Mode(s["mode"]) is Mode.ISOMETRIC:
             return
         d = msg.layout.dim
         names, rows = rows_from_batch(d[1].label, d[0].size, d[1].size, msg.data)

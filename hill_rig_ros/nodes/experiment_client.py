@@ -26,13 +26,13 @@ from pathlib import Path
 from typing import Callable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
 from ..protocol import (PROTOCOL_NAMES, Protocol, Recorder, TimeLeft,
                         format_progress, load_protocol, trial_name)
 from .facade import RigClient, TrialIncomplete
 from .interfaces import contract
+from .runner import Closer, Spinner, run_main
 
 NODE = "experiment_client"
 
@@ -145,8 +145,6 @@ def run_protocol_through_ros(dataset, *, params: str | None = None,
     this is the main job's path). ``isolated``: a private Context with discovery range
     OFF, so no other ROS graph on the machine sees it or disturbs it. Returns the
     runner's summary."""
-    import threading
-
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
@@ -171,17 +169,11 @@ def run_protocol_through_ros(dataset, *, params: str | None = None,
         overrides.append(Parameter("params_file", value=str(params)))
     rig = client = None
     executor = SingleThreadedExecutor(context=ctx)
-    stop = threading.Event()
-    thread = None
+    spinner = Spinner(executor, name="rig-executor")
     try:
         rig = RigNode(context=ctx, parameter_overrides=overrides)
         executor.add_node(rig)
-
-        def spin():
-            while not stop.is_set() and ctx.ok():
-                executor.spin_once(timeout_sec=0.05)
-        thread = threading.Thread(target=spin, name="rig-executor", daemon=True)
-        thread.start()
+        spinner.start()
         client = RigClient(context=ctx, node_name=NODE)
         if not client.wait_for_rig():
             raise TimeoutError("the in-process rig node did not answer")
@@ -192,9 +184,7 @@ def run_protocol_through_ros(dataset, *, params: str | None = None,
     finally:
         if client is not None:
             client.close()
-        stop.set()
-        if thread is not None:
-            thread.join(timeout=5.0)
+        spinner.stop()
         if rig is not None:
             executor.remove_node(rig)
             rig.destroy_node()
@@ -229,17 +219,19 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(args=None) -> int:
     """Console entry point; ``args`` like sys.argv (program name first, ROS arguments
-    after --ros-args allowed)."""
+    after --ros-args allowed). Exit codes: 0 done, 2 error (message on stderr), 3 rig not
+    found, 130 interrupted."""
     argv = sys.argv if args is None else list(args)
     opts = _parser().parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
-    client = None
-    rc = 0
-    try:
-        client = RigClient(rig=opts.rig, timeout_s=opts.timeout, node_name=NODE)
+    held: dict = {}
+
+    def body(closer: Closer) -> int:
+        client = held["client"] = closer.own(RigClient(rig=opts.rig, timeout_s=opts.timeout,
+                                                       node_name=NODE))
         log = client.node.get_logger().info
         if not client.wait_for_rig():
-            log(f"rig {opts.rig} not found within {opts.timeout:g} s")
+            print(f"experiment_client: rig {opts.rig} not found within {opts.timeout:g} s",
+                  file=sys.stderr)
             return 3
         protocol = load_protocol(opts.protocol, l_m0_m=client.l_m0_m)
         log(f"protocol {protocol.name}: {protocol.n_trials} trials over "
@@ -253,24 +245,22 @@ def main(args=None) -> int:
         log(f"done: {summary['written']} trials written, {summary['skipped']} skipped, "
             f"{summary['retried']} re-runs; {summary['sim_s']:.1f} s of trials in "
             f"{summary['wall_s']:.1f} s wall ({summary['sim_s'] / summary['wall_s']:.1f}x)")
-    except (KeyboardInterrupt, ExternalShutdownException):
-        rc = 130
+        return 0
+
+    def on_interrupt() -> None:
+        client = held.get("client")
         if client is not None and rclpy.ok():
-            try:  # stop the rig's running trial; finished trials are already on disk
+            try:  # best effort: stop the rig's running trial (finished trials are on disk)
                 client.reset()
-            except Exception:
-                pass
+            except (TimeoutError, RuntimeError) as exc:
+                print(f"experiment_client: could not reset the rig: {exc}", file=sys.stderr)
         print("experiment_client: interrupted; every finished trial is on disk "
               "(use --resume to continue)", file=sys.stderr)
-    except (ValueError, TimeoutError, TrialIncomplete, RigLost, OSError, ImportError) as exc:
-        # bad protocol, lost rig, incomplete trial, existing / read-only / full output
-        print(f"experiment_client: error: {exc}", file=sys.stderr)
-        rc = 2
-    finally:
-        if client is not None:
-            client.close()
-        rclpy.try_shutdown()
-    return rc
+
+    # errors: bad protocol, lost rig, incomplete trial, existing / read-only / full output
+    return run_main(NODE, body, args=argv, interrupted_rc=130, on_interrupt=on_interrupt,
+                    errors=(ValueError, TimeoutError, TrialIncomplete, RigLost, OSError,
+                            ImportError))  # ImportError: --bag without the [bag] extra
 
 
 if __name__ == "__main__":

@@ -246,7 +246,7 @@ def parse_protocol(data: Mapping, *, l_m0_m: float, source: str = "<protocol>") 
         chk = s.get("check")
         if chk is not None:
             wc = f"{w}.check"
-            if not isinstance(chk, Mapping) or chk.get("mode") != "isometric":
+            if not isinstance(chk, Mapping) or chk.get("mode") != Mode.ISOMETRIC:
                 raise ValueError(f"{wc} must be a mapping with mode: isometric")
             unknown = sorted(set(chk) - {"mode", "length_rel", "length_m", "rest_s", *_TIMING_KEYS})
             if unknown:
