@@ -1,0 +1,190 @@
+"""The noise of a measured curve from the curve itself, and the paper's features of a curve
+(peak velocity, oscillation, start force, plateau, rise and fall times). Part of
+``hill_rig_ros.lab.curves`` (which re-exports the public names).
+"""
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Sequence
+
+import numpy as np
+
+if TYPE_CHECKING:  # only annotations: the observation module imports this one
+    from .curves_observation import LabCurve
+
+FEATURE_UNITS = {
+    "peak_velocity_m_per_s": "m/s", "peak_time_s": "s", "late_velocity_m_per_s": "m/s",
+    "oscillation_frequency_hz": "Hz",
+    "damping_ratio": "1", "start_force_N": "N", "force_at_peak_velocity_N": "N",
+    "passive_force_N": "N", "plateau_force_N": "N", "peak_force_N": "N", "rise_time_s": "s",
+    "fall_time_s": "s",
+}
+
+
+# ---------------------------------------------------------------------------------
+# noise of a curve from the curve itself
+
+def _gsj(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Gasser-Sroka-Jennen (1986) pseudo-residuals, normalised to unit variance under
+    white noise: the miss of each interior point by the line through its neighbours."""
+    x0, x1, x2 = x[:-2], x[1:-1], x[2:]
+    span = x2 - x0
+    ok = span > 0
+    a = np.where(ok, (x2 - x1) / np.where(ok, span, 1.0), 0.5)
+    b = 1.0 - a
+    e = a * y[:-2] + b * y[2:] - y[1:-1]
+    return e / np.sqrt(a * a + b * b + 1.0)
+
+
+def noise_difference(x, y) -> float:
+    """Noise SD of y(x) from neighbouring points (robust GSJ: 1.4826 x median |e|).
+
+    Curvature of the curve between neighbours biases plain differences upward; the
+    median ignores the few triples on sharp bends (a digitizer places its points densely
+    there, so few are affected)."""
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    order = np.argsort(x, kind="stable")
+    e = _gsj(x[order], y[order])
+    if e.size < 3:
+        return float("nan")
+    return float(1.4826 * np.median(np.abs(e)))
+
+
+def noise_local_fit(x, y, half_width: int = 3) -> float:
+    """Noise SD of y(x) from a cross-validated local quadratic fit: each point is
+    predicted by a least-squares parabola through its ``half_width`` neighbours on each
+    side (itself left out); the miss e_i has variance sigma^2 (1 + |w_i|^2) under white
+    noise, w_i being the prediction weights, so sigma = 1.4826 median(|e_i| / sqrt(1 + |w_i|^2)).
+    Unlike ``noise_difference`` it follows the curve's curvature, over a wider
+    neighbourhood: a second, independent estimator of the same SD."""
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    order = np.argsort(x, kind="stable")
+    xs, ys = x[order], y[order]
+    n = xs.size
+    m = half_width
+    if n < 2 * m + 1:
+        return float("nan")
+    z = []
+    for i in range(m, n - m):
+        nb = np.r_[i - m:i, i + 1:i + m + 1]
+        dx = xs[nb] - xs[i]
+        scale = float(np.max(np.abs(dx))) or 1.0
+        A = np.vander(dx / scale, 3, increasing=True)
+        try:
+            w = np.linalg.pinv(A)[0]          # prediction weights at dx = 0
+        except np.linalg.LinAlgError:  # pragma: no cover
+            continue
+        e = ys[i] - w @ ys[nb]
+        z.append(e / math.sqrt(1.0 + float(w @ w)))
+    return float(1.4826 * np.median(np.abs(z))) if z else float("nan")
+
+
+# ---------------------------------------------------------------------------------
+# features
+
+def _smooth(x, y, lam=None):
+    from scipy.interpolate import make_smoothing_spline
+    order = np.argsort(x, kind="stable")
+    xs, ys = np.asarray(x, float)[order], np.asarray(y, float)[order]
+    keep = np.concatenate([[True], np.diff(xs) > 0])
+    xs, ys = xs[keep], ys[keep]
+    span = xs[-1] - xs[0]
+    spl = make_smoothing_spline((xs - xs[0]) / span, ys, lam=lam)
+    return (lambda q: spl((np.asarray(q, float) - xs[0]) / span)), spl
+
+
+def _crossing_time(t, f, level, rising=True):
+    idx = np.flatnonzero(f >= level) if rising else np.flatnonzero(f <= level)
+    if idx.size == 0 or idx[0] == 0:
+        return float("nan")
+    i = int(idx[0])
+    f0, f1 = f[i - 1], f[i]
+    frac = (level - f0) / (f1 - f0) if f1 != f0 else 0.0
+    return float(t[i - 1] + frac * (t[i] - t[i - 1]))
+
+
+def curve_features(lc: LabCurve, x=None, y=None, *, dense: bool = False) -> dict[str, float]:
+    """The paper's features of a curve (the data's by default, or any (x, y) in the same
+    coordinates, e.g. the model's ``model_curve``). Data are smoothed (spline, GCV) before
+    peaks and crossings are read; ``dense`` model curves (1 ms, noise-free) are read as
+    they are. NaN where a feature does not apply or the curve does not cover it."""
+    from .features import fit_damped_oscillation
+    x = lc.x if x is None else np.asarray(x, float)
+    y = lc.y if y is None else np.asarray(y, float)
+    nan = float("nan")
+    out: dict[str, float] = {}
+    if x.size < 4:
+        return out
+    if lc.observable == "velocity_time":
+        if dense:
+            tg, vg = x, y
+        else:
+            f, _ = _smooth(x, y)
+            tg = np.arange(max(0.0, x.min()), x.max(), 5e-4)
+            vg = f(tg)
+        k = int(np.argmax(vg))
+        out["peak_velocity_m_per_s"] = float(vg[k])
+        out["peak_time_s"] = float(tg[k])
+        # Sect. 3.1.2: "too low velocities in the model at greater shortening of the CE (t > 100 ms)"
+        late = (tg >= 0.1) & (tg <= 0.16)
+        out["late_velocity_m_per_s"] = float(np.mean(vg[late])) if late.sum() >= 5 and tg[-1] >= 0.15 else nan
+        out["oscillation_frequency_hz"] = nan
+        out["damping_ratio"] = nan
+        w = float(tg[-1] - tg[k])
+        if w > 0.06 and (tg.size - k) >= 20:
+            try:
+                osc = fit_damped_oscillation(tg, vg, t_start=float(tg[k]), window_s=w,
+                                             f_range_hz=(max(5.0, 1.2 / w), 45.0))
+                if osc.detected:
+                    out["oscillation_frequency_hz"] = float(osc.frequency_hz)
+                    out["damping_ratio"] = float(osc.damping_ratio)
+            except ValueError:
+                pass
+        return out
+    if lc.observable == "force_time":
+        on, off = lc.stim_on_s, lc.stim_on_s + lc.stim_duration_s
+        if dense:
+            tg, fg = x, y
+        else:
+            tg = np.arange(x.min(), x.max(), 1e-3)
+            fg = np.interp(tg, x, y)      # digitized isometric curves are sparse: piecewise linear
+        pre = tg < on
+        out["passive_force_N"] = float(np.mean(fg[pre])) if pre.sum() >= 3 and tg[0] < on - 0.03 else nan
+        pl = (tg >= off - 0.1) & (tg < off)
+        out["plateau_force_N"] = float(np.mean(fg[pl])) if pl.any() else nan
+        act = (tg >= on) & (tg <= off)
+        out["peak_force_N"] = float(np.max(fg[act])) if act.any() else nan
+        base = out["passive_force_N"]
+        top = out["plateau_force_N"]
+        if math.isfinite(base) and math.isfinite(top) and top > base:
+            ta, fa = tg[act], fg[act]
+            t10 = _crossing_time(ta, fa, base + 0.1 * (top - base))
+            t90 = _crossing_time(ta, fa, base + 0.9 * (top - base))
+            out["rise_time_s"] = t90 - t10
+        else:
+            out["rise_time_s"] = nan
+        after = tg >= off - 0.02
+        if math.isfinite(top) and after.sum() > 5 and tg[-1] > off + 0.1:
+            ta, fa = tg[after], fg[after]
+            end = float(np.min(fa))
+            t90 = _crossing_time(ta, fa, end + 0.9 * (top - end), rising=False)
+            t10 = _crossing_time(ta, fa, end + 0.1 * (top - end), rising=False)
+            out["fall_time_s"] = t10 - t90
+        else:
+            out["fall_time_s"] = nan
+        return out
+    # force_velocity: x = velocity, y = force along the path
+    out["start_force_N"] = float(y[0])
+    k = int(np.argmax(x))
+    out["peak_velocity_m_per_s"] = float(x[k])
+    out["force_at_peak_velocity_N"] = float(y[k])
+    return out
+
+
+def summarize_sigmas(curves: Sequence[LabCurve]) -> list[dict]:
+    """Noise per curve by both estimators (for reports and the agreement test)."""
+    return [{"curve": c.name, "sigma": c.sigma, "sigma_curve": c.sigma_curve, "sigma_check": c.sigma_check,
+             "source": c.sigma_source,
+             "unit": "N" if c.observable == "force_time" else "m/s"} for c in curves]
