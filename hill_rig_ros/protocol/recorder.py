@@ -19,7 +19,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Mapping, Sequence
 
-from ..io.recording import _atomic_write, meta_from_result, write_trial
+from ..io.recording import meta_from_result, write_trial
 from ..model import Extensions, Mode, TrialPlan
 from .definition import Protocol, TrialSpec
 
@@ -219,6 +219,16 @@ class Recorder:
                 "trials": [trial_name(t) for t in self.trials if self.done(t)]}
 
     def write_manifest(self) -> Path:
+        """Replace manifest.json atomically (temporary + rename, so a reader never sees a
+        half-written one). Not fsynced: the trials' own files are (the truth), and three
+        more fsyncs per trial cost ~1/3 of the writing time; after a power loss the
+        manifest may lag, which --resume repairs."""
         path = self.out_dir / "manifest.json"
-        _atomic_write(path, (json.dumps(self.manifest(), indent=2) + "\n").encode("utf-8"))
+        tmp = path.with_name(f".manifest.json.{os.getpid()}.tmp")
+        try:
+            tmp.write_bytes((json.dumps(self.manifest(), indent=2) + "\n").encode("utf-8"))
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         return path
