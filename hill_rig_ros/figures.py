@@ -37,6 +37,15 @@ def _finish(plt, fig, ax, path: Path, xlabel: str, ylabel: str, title: str, lege
     return path
 
 
+def _one_per_load(trials, mode: Mode):
+    """The first trial of ``mode`` at each load, in the dataset's order (one line per load)."""
+    seen = set()
+    for tr in trials:
+        if tr.mode == mode and tr.load_kg not in seen:
+            seen.add(tr.load_kg)
+            yield tr
+
+
 def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]:
     """Draw velocity-time (Fig. 6), force-velocity (Fig. 5) and isometric force-time (Fig. 7)."""
     import matplotlib
@@ -50,11 +59,7 @@ def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]
     paths = []
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    seen = set()
-    for tr in trials:
-        if tr.mode != Mode.CONCENTRIC or tr.load_kg in seen:
-            continue
-        seen.add(tr.load_kg)
+    for tr in _one_per_load(trials, Mode.CONCENTRIC):
         t, v = _velocity(tr)
         moving = np.nonzero(tr.encoder_counts > 0)[0]
         if not len(moving):
@@ -66,11 +71,7 @@ def protocol_figures(dataset_dir: str | Path, out_dir: str | Path) -> list[Path]
                          legend_size=7))
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    seen = set()
-    for tr in trials:
-        if tr.mode != Mode.QUICK_RELEASE or tr.load_kg in seen:
-            continue
-        seen.add(tr.load_kg)
+    for tr in _one_per_load(trials, Mode.QUICK_RELEASE):
         sm = _smooth(tr)
         t, v = tr.time_s, np.asarray(sm.velocity_m_per_s)
         force = np.asarray(sm.force_N(tr.load_kg))   # m (g + a), valid while the load moves

@@ -183,13 +183,18 @@ def _side(d: Path, key: str, **kw) -> None:
     (d / f"{key}.sidecar.yaml").write_text("".join(f"{k}: {v}\n" for k, v in kw.items()))
 
 
-def test_foreign_recordings_import_and_round_trip(foreign, tmp_path):
-    d, fx = foreign
+def _import_foreign(d: Path, fx: dict, out: Path):
+    """The three foreign recordings with their sidecars, imported into ``out``."""
     _side(d, "conc", mode="concentric", load_kg=0.2, mtc_length_m=0.0597)
     _side(d, "iso", mode="isometric", mtc_length_m=0.0615, transducer_compliance_m_per_N=5e-7)
     _side(d, "qr", mode="quick_release", load_kg=0.4, mtc_length_m=0.0615, release_s=0.42)
+    return import_dataset([fx[k][0] for k in ("conc", "iso", "qr")], out, source_format="columns", maps=MAP)
+
+
+def test_foreign_recordings_import_and_round_trip(foreign, tmp_path):
+    d, fx = foreign
     out = tmp_path / "ds"
-    rep = import_dataset([fx[k][0] for k in ("conc", "iso", "qr")], out, source_format="columns", maps=MAP)
+    rep = _import_foreign(d, fx, out)
     trials = {t.name: t for t in read_dataset(out)}
     assert set(trials) == {"conc", "iso", "qr"}
     for key, (path, res, rd, truth) in fx.items():
@@ -231,11 +236,8 @@ def test_foreign_dataset_analyses_without_hand_editing(foreign, tmp_path):
     """The imported trials go through the lab's reader and its fit residuals."""
     from hill_rig_ros.lab.data import load_dataset
     d, fx = foreign
-    _side(d, "conc", mode="concentric", load_kg=0.2, mtc_length_m=0.0597)
-    _side(d, "iso", mode="isometric", mtc_length_m=0.0615, transducer_compliance_m_per_N=5e-7)
-    _side(d, "qr", mode="quick_release", load_kg=0.4, mtc_length_m=0.0615, release_s=0.42)
     out = tmp_path / "ds"
-    import_dataset([fx[k][0] for k in ("conc", "iso", "qr")], out, source_format="columns", maps=MAP)
+    _import_foreign(d, fx, out)
     lab = {t.name: t for t in load_dataset(out)}
     assert lab["conc"].stim_on_s == pytest.approx(0.05) and lab["qr"].release_s == pytest.approx(0.42)
     # the smoothed velocity of the imported concentric trial peaks where the truth does
