@@ -58,8 +58,13 @@ def correct(expected, named):
     return named == expected or (expected == "serial_damping_force_dependent" and named == "serial_damping_constant")
 
 
-def confusion(seeds, effort, workdir):
+def confusion(seeds, effort, workdir, only=None):
     classes = list(mechanism_names()) + [UNEXPLAINED]
+    if only:
+        unknown = set(only) - set(classes)
+        if unknown:
+            raise SystemExit(f"--classes: unknown {sorted(unknown)}; known: {', '.join(classes)}")
+        classes = [c for c in classes if c in only]
     M = {a: {} for a in classes}
     times, rows = [], []
     for cls in classes:
@@ -130,12 +135,14 @@ def main(argv=None):
     ap.add_argument("what", choices=("confusion", "sweep", "null", "all"))
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--effort", default="fast", choices=("fast", "thorough"))
+    ap.add_argument("--classes", default=None, help="comma-separated subset of the confusion classes "
+                                                    "(to split a run over processes)")
     a = ap.parse_args(argv)
     print(f"load average {os.getloadavg()}; effort {a.effort}; truths from lab.truth.draw_truth")
     with tempfile.TemporaryDirectory(prefix="bench_lab_") as wd:
         t0 = time.perf_counter()
         if a.what in ("confusion", "all"):
-            confusion(a.seeds or 5, a.effort, wd)
+            confusion(a.seeds or 5, a.effort, wd, a.classes.split(",") if a.classes else None)
         if a.what in ("null", "all"):
             null(a.seeds or 20, a.effort, wd)
         if a.what in ("sweep", "all"):

@@ -57,9 +57,15 @@ def main(argv=None):
         kw = {}
         if a.report:
             kw = {"json_path": os.path.join(a.report, "RESULT.json"), "report_dir": a.report}
+        import resource
+        ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         res = analyze(d, effort=a.effort, workers=a.workers, **kw)
         wall, cpu = time.perf_counter() - t1, time.process_time() - c1
-    print(f"\nlab: {wall:.1f} s wall ({cpu:.1f} s CPU in the parent; workers extra), "
+        ch1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        child = (ch1.ru_utime + ch1.ru_stime) - (ch0.ru_utime + ch0.ru_stime)
+    print(f"\nlab: {wall:.1f} s wall; CPU {cpu:.1f} s in the parent + {child:.1f} s in the simulation workers "
+          f"(on 2 idle cores about max(parent, (parent + workers) / 2) = {max(cpu, (cpu + child) / 2):.0f} s)")
+    print(f"     "
           f"{res['timing']['simulations']} simulations, {res['timing']['simulations_restarted_after_stall']} "
           f"restarted after a stall (target <= 120 s)")
     for st, v in res["timing"]["stages"].items():

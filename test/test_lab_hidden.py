@@ -121,3 +121,25 @@ def test_make_dataset_rejects_bad_requests(tmp_path):
         make_dataset(tmp_path, None, protocol="weekly")
     with pytest.raises(ValueError, match="out_of_library"):
         draw_truth(load_config(), np.random.default_rng(0), out_of_library="gremlins")
+
+
+def test_make_dataset_realistic_hides_the_truth_from_the_files(tmp_path):
+    import argparse
+    from hill_rig_ros.io import read_dataset
+    ap = argparse.ArgumentParser()
+    labcli.add_subcommands(ap.add_subparsers(dest="command"))
+    args = ap.parse_args(["make-dataset", str(tmp_path), "--realistic", "--out-of-library", "fatigue",
+                          "--protocol", "tiny", "--seed", "7"])
+    assert labcli.run(args) == 0
+    man = json.loads((tmp_path / "manifest.json").read_text())
+    assert man["expected_cause"] == "unexplained"
+    truth = man["truth"]
+    assert 0 <= truth["extra_moving_mass_kg"] <= 0.02 and 0 <= truth["delay_s"] <= 0.01
+    assert any(abs(f - 1.0) > 1e-6 for f in truth["base_factors"].values())
+    # the files carry the nominal protocol: loads, onset and a rectangular stimulation
+    for tr in read_dataset(tmp_path):
+        if tr.mode != "isometric":
+            assert tr.load_kg in (0.1, 1.0)
+        on = np.flatnonzero(tr.stim > 0)
+        assert tr.time_s[on[0]] == pytest.approx(tr.meta["stim_on_s"])
+        assert np.all(tr.stim[on] == tr.stim[on[0]])

@@ -57,10 +57,17 @@ def test_protocol_and_noise_come_from_the_recorded_files(clean_dataset):
     qr = [t for t in trials if t.mode == "quick_release"]
     assert all(t.stim_on_s == pytest.approx(0.1) and t.stim_duration_s == pytest.approx(0.6) for t in iso)
     assert all(t.release_s == pytest.approx(0.6) for t in qr)
-    # encoder: 5 um counts -> quantisation SD 5 um / sqrt(12)
-    assert trials[3].sigma_position_m == pytest.approx(5e-6 / math.sqrt(12), rel=1e-12)
+    # encoder: 5 um counts -> quantisation SD 5 um / sqrt(12) is the floor; the SD used is estimated from the data
+    # (issue 8), here quantisation only, so within a few % of the floor
+    assert trials[3].noise_floor == pytest.approx(5e-6 / math.sqrt(12), rel=1e-12)
+    assert 1.0 <= trials[3].sigma_position_m / trials[3].noise_floor < 1.1
+    meta_only = labdata.load_dataset(clean_dataset, noise_from_data=False)
+    assert meta_only[3].sigma_position_m == pytest.approx(5e-6 / math.sqrt(12), rel=1e-12)
     # transducer without amplifier noise: only the ADC step, 200 N / 2^16, / sqrt(12)
-    assert iso[0].sigma_force_N == pytest.approx(200 / 65536 / math.sqrt(12), rel=1e-9)
+    assert iso[0].noise_floor == pytest.approx(200 / 65536 / math.sqrt(12), rel=1e-9)
+    assert [t for t in meta_only if t.mode == "isometric"][0].sigma_force_N == pytest.approx(
+        200 / 65536 / math.sqrt(12), rel=1e-9)
+    assert iso[0].sigma_force_N >= iso[0].noise_floor
     groups = {t.group for t in trials}
     assert len(groups) == 3 + 5     # three lengths, five loads
 

@@ -30,7 +30,7 @@ from . import diagnose as D
 from ._blas import single_threaded_blas
 from .data import LabTrial, Windows, load_dataset
 from .identify import FitProblem, FitResult, NuisanceOptions, fit, free_specs
-from .mechanisms import BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, base_spec, mechanism_names
+from .mechanisms import BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, base_spec, mechanism_names, set_values
 from .progress import Progress
 from .select import Candidate, LooResult, judge, loo_refit, rank, refine
 from .simulate import Predictor
@@ -43,9 +43,9 @@ RESULT_FORMAT = "hill-rig-lab-result/2"
 UNEXPLAINED = "unexplained"
 
 #: Defaults: the paper protocol in ~2 minutes on 2 cores.
-THOROUGH = dict(base_nfev=40, screen_nfev=12, refine_nfev=25, top=3, n_draws=4, loo_iter=2)
+THOROUGH = dict(base_nfev=40, screen_nfev=12, refine_nfev=25, top=3, n_draws=4, loo_iter=2, screen_starts=2)
 #: Reduced effort for tests and quick looks.
-FAST = dict(base_nfev=30, screen_nfev=8, refine_nfev=15, top=2, n_draws=2, loo_iter=1)
+FAST = dict(base_nfev=30, screen_nfev=8, refine_nfev=15, top=2, n_draws=2, loo_iter=1, screen_starts=2)
 
 
 def write_json_atomic(path: str | Path, doc: dict) -> Path:
@@ -361,16 +361,22 @@ def _run(dataset_dir, params, free, windows, opts, workers, prog: Progress, pena
         base_free = [p for p in base_free if p.name != "delay_s"]
     prog.message(f"lab: {len(trials)} trials from {dataset_dir}")
     file_spec = base_spec(config)
+    # the fit starts the extra mass and the delay mid-range: at their lower bound (0) the
+    # delay traded off against tau_q and stayed there (measured: 0 fitted for a 4 ms truth)
+    start = {p.path: 0.5 * (p.lower + p.upper) for p in base_free
+             if p.name in ("extra_moving_mass_kg", "delay_s")}
+    fit_start = set_values(file_spec, start) if start else file_spec
     with Predictor(trials, workers=workers) as pr:
         prog.counter = lambda: pr.n_simulations
         # 1. identify the base model (with the nuisances)
         prog.stage("base fit", expected_ticks=opts["base_nfev"] + 2,
                    detail=f"{len(trials)} trials, {len(pr.conditions)} conditions, {len(base_free)} parameters")
-        prob = FitProblem(pr, file_spec, base_free, progress=prog, label="base fit", nuisance=nopts)
+        prob = FitProblem(pr, fit_start, base_free, progress=prog, label="base fit", nuisance=nopts)
         base = fit(prob, max_nfev=opts["base_nfev"])
         # 3. rank the candidates (before 2, whose model-side SDs reuse the refined base)
         rk = rank(pr, base, file_spec, base_free, top=opts["top"], screen_nfev=opts["screen_nfev"],
-                  refine_nfev=opts["refine_nfev"], penalty=penalty, progress=prog, loo_iter=opts["loo_iter"])
+                  refine_nfev=opts["refine_nfev"], penalty=penalty, progress=prog, loo_iter=opts["loo_iter"],
+                  screen_starts=opts.get("screen_starts", 1))
         vd = judge(rk, tolerance)
         base_c = rk.candidates[NONE]
         base_final = base_c.fine or base

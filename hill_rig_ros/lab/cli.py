@@ -11,7 +11,7 @@
                      [--reports] [--cluster-workers N] [options above]   (docs/cluster.md)
     hill-rig make-dataset OUT_DIR [--mechanism NAME] [--magnitude X] [--set NAME=VALUE ...]
                      [--protocol paper|reduced|tiny] [--seed N] [--params FILE]
-                     [--base NAME=VALUE ...] [--overwrite]
+                     [--base NAME=VALUE ...] [--overwrite] [--realistic [--out-of-library NAME]]
 """
 from __future__ import annotations
 
@@ -84,6 +84,12 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="transducer noise seed (default 0)")
     p.add_argument("--params", metavar="FILE", default=None, help="parameter file (default config/table2.yaml)")
     p.add_argument("--overwrite", action="store_true", help="replace existing trials of the same names")
+    p.add_argument("--realistic", action="store_true",
+                   help="a truth that is not the lab's model (lab/truth.py, seeded by --seed): the 13 tuned "
+                        "parameters +-10 %%, l_SEE0 +-1 %%, l_CE_opt +-2 %%, extra moving mass, delay, force offsets, "
+                        "F_max variability, sensor noise beyond quantisation (--base is not used)")
+    p.add_argument("--out-of-library", default=None, choices=("fatigue", "two_mechanisms"),
+                   help="with --realistic: hide an effect outside the lab's library")
     p.set_defaults(func=run, lab_command="make-dataset")
 
 
@@ -126,9 +132,23 @@ def run(args) -> int:
             magnitude = dict(extra)
             if args.magnitude is not None:
                 magnitude[MECHANISMS[args.mechanism].parameters[0].spec.name] = args.magnitude
-        man = make_dataset(args.out, args.mechanism, magnitude, protocol=args.protocol, seed=args.seed,
-                           params=args.params, base_overrides=_pairs(args.base, "--base") or None,
-                           overwrite=args.overwrite)
+        if args.out_of_library and not args.realistic:
+            raise ValueError("--out-of-library needs --realistic")
+        if args.realistic:
+            import numpy as np
+            from ..model import load_config
+            from .truth import draw_truth, write_truth_dataset
+            if args.base:
+                raise ValueError("--base and --realistic exclude each other (the truth is drawn)")
+            truth = draw_truth(load_config(args.params), np.random.default_rng(args.seed),
+                               None if args.mechanism == "none" else args.mechanism, magnitude=magnitude,
+                               out_of_library=args.out_of_library)
+            man = write_truth_dataset(args.out, truth, args.protocol, seed=args.seed, overwrite=args.overwrite)
+            man["mechanism_parameters"] = truth.mechanism_parameters
+        else:
+            man = make_dataset(args.out, args.mechanism, magnitude, protocol=args.protocol, seed=args.seed,
+                               params=args.params, base_overrides=_pairs(args.base, "--base") or None,
+                               overwrite=args.overwrite)
         print(json.dumps({k: man[k] for k in ("mechanism", "mechanism_parameters", "protocol", "seed")}))
         print(f"wrote {len(man['trials'])} trials to {args.out}")
         return 0

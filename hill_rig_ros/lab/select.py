@@ -37,7 +37,7 @@ import numpy as np
 from scipy import optimize
 
 from .identify import FitProblem, FitResult, fit
-from .mechanisms import MECHANISMS, NONE, SCREEN_BASE, ModelSpec, ParameterSpec, get_value, parameter_spec
+from .mechanisms import MECHANISMS, NONE, SCREEN_BASE, ModelSpec, ParameterSpec, get_value, parameter_spec, set_values
 from .simulate import Prediction, Predictor
 
 __all__ = ["Candidate", "Ranking", "Verdict", "screen", "refine", "loo", "loo_refit", "rank", "judge",
@@ -118,10 +118,17 @@ def _mech_free(mech, base_free: Sequence[ParameterSpec], coupled_only: bool) -> 
 
 
 def screen(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec, base_free: Sequence[ParameterSpec],
-           max_nfev: int = 12, progress: Callable[[str], None] | None = None) -> dict[str, Candidate]:
+           max_nfev: int = 12, progress=None, n_starts: int = 2) -> dict[str, Candidate]:
     """Stage 1: fit each mechanism's own + coupled parameters (cheap)."""
     out = {NONE: Candidate(NONE, 0, screen=base_fit, stage="screen")}
-    starts = [base_fit.spec] + ([file_spec] if file_spec is not None else [])
+    starts = [base_fit.spec]
+    if file_spec is not None:
+        # the parameter file's muscle, with the nuisances the base fit found (they are
+        # properties of the rig, not something a mechanism could have bent)
+        from .mechanisms import LENGTH_NUISANCES, NUISANCE_PARAMETERS
+        keep = {p.path: base_fit.values[p.name] for p in base_fit.problem.free
+                if p.name in NUISANCE_PARAMETERS or p.name in LENGTH_NUISANCES}
+        starts.append(set_values(file_spec, keep) if keep else file_spec)
     nui = base_fit.problem.nuisance
     sens = base_fit.problem.sensitivity
     for name, mech in MECHANISMS.items():
@@ -130,10 +137,11 @@ def screen(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec, base
         combos = list(itertools.product(*[p.start for p in mech.parameters]))
         if all(p.off is not None for p in mech.parameters):
             combos.append(tuple(p.off for p in mech.parameters))
-        # two start families, each fitted briefly: the base fit (right when the effect is
-        # small) and the parameter file (right when the base fit has bent its parameters
-        # to mimic a large effect, e.g. tau_q = 5 ms against parallel damping)
-        best_res = None
+        # two start families: the base fit (right when the effect is small) and the
+        # parameter file (right when the base fit has bent its parameters to mimic a
+        # large effect, e.g. tau_q = 5 ms against parallel damping); each with the best of
+        # the mechanism's starting values; the ``starts`` best of them are fitted briefly
+        tried = []
         for s_base in starts:
             best = None
             for combo in combos:
@@ -143,7 +151,10 @@ def screen(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec, base
                 c = float(r @ r)
                 if best is None or c < best[0]:
                     best = (c, s)
-            prob = FitProblem(predictor, best[1], free, progress=progress, label=f"screen {name}",
+            tried.append(best)
+        best_res = None
+        for _, s in sorted(tried, key=lambda x: x[0])[:max(1, n_starts)]:
+            prob = FitProblem(predictor, s, free, progress=progress, label=f"screen {name}",
                               nuisance=nui, sensitivity=sens)
             res = fit(prob, max_nfev=max_nfev, assess_result=False)
             if best_res is None or res.cost_per_sample < best_res.cost_per_sample:
@@ -176,6 +187,19 @@ def refine(predictor: Predictor, cand: Candidate, base_free: Sequence[ParameterS
     nui = cand.best_fit.problem.nuisance
     prob = FitProblem(predictor, start, free, progress=progress, label=f"refine {cand.name}", nuisance=nui)
     return fit(prob, max_nfev=max_nfev)
+
+
+#: information (noise units per unit of normalised range^2) above which the remaining
+#: groups determine a parameter on their own: the 1 % prior of ``loo_linear``'s ridge
+MIN_INFORMATION = 1e4
+
+
+def _determined(info_rest: np.ndarray, info_all: np.ndarray, freeze_below: float) -> np.ndarray:
+    """Parameters a fold may refit: the remaining groups carry at least ``freeze_below``
+    of their information, or determine them well on their own (``MIN_INFORMATION``: a
+    light-load quick release may carry 99 % of a damping's information while the other
+    loads still pin it to 1 % of its range), or they have no visible effect at all."""
+    return (info_rest >= freeze_below * info_all) | (info_rest >= MIN_INFORMATION) | (info_all < 1.0)
 
 
 def loo_linear(prob: FitProblem, z: np.ndarray, r: np.ndarray, J: np.ndarray,
@@ -216,7 +240,7 @@ def loo_linear(prob: FitProblem, z: np.ndarray, r: np.ndarray, J: np.ndarray,
         # about them, and a prediction with them moved is arbitrary
         # (a parameter without visible effect, |J_j|^2 < 1 over its whole range, is never
         # frozen: it cannot change a prediction either way)
-        act = (np.diag(Hg) >= freeze_below * d_all) | (d_all < 1.0)
+        act = _determined(np.diag(Hg), d_all, freeze_below)
         dz = np.zeros(p)
         if act.any():
             H = Hg[np.ix_(act, act)] + ridge * np.eye(int(act.sum()))
@@ -314,7 +338,7 @@ def loo_refit(fitres: FitResult, prior_spec: ModelSpec | None, n_iter: int = 2, 
         rows_H[g] = prob.rows(held)
         rows_R[g] = prob.rows(rest)
         JR = J[rows_R[g]]
-        act[g] = (np.diag(JR.T @ JR) >= freeze_below * H_all) | (H_all < 1.0)
+        act[g] = _determined(np.diag(JR.T @ JR), H_all, freeze_below)
         z0 = lin.steps[g].copy()
         z0[~act[g]] = zp[~act[g]]
         zk[g] = z0
@@ -407,7 +431,7 @@ def mech_params(name: str) -> int:
 
 def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
          base_free: Sequence[ParameterSpec], top: int = 3, screen_nfev: int = 12, refine_nfev: int = 25,
-         penalty: float | None = None, progress=None, loo_iter: int = 2) -> Ranking:
+         penalty: float | None = None, progress=None, loo_iter: int = 2, screen_starts: int = 2) -> Ranking:
     """Screen, refine the best ``top`` and ``none``, score by leave-one-group-out.
 
     Refined candidates are scored by ``loo_refit`` (real refits and simulations);
@@ -415,7 +439,8 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
     refined candidate can be the winner."""
     if progress is not None:
         progress.stage("screen", expected_ticks=len(MECHANISMS) * 2 * (screen_nfev + 4))
-    cands = screen(predictor, base_fit, file_spec, base_free, max_nfev=screen_nfev, progress=progress)
+    cands = screen(predictor, base_fit, file_spec, base_free, max_nfev=screen_nfev, progress=progress,
+                   n_starts=screen_starts)
     n = base_fit.n_data
     pen = (math.log(n) / n) if penalty is None else penalty
     # screen order: in-sample cost per residual (mechanisms only)
@@ -428,24 +453,33 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
         c = cands[name]
         c.fine = refine(predictor, c, base_free, max_nfev=refine_nfev, progress=progress)
         c.stage = "refined"
-    # fairness: a nested mechanism (at "off" it is the base model) that ended with a lower
-    # in-sample cost than none found a better point of the base model itself (the fits
-    # stop at a tolerance); restart none from there, so that no candidate can win by
-    # convergence luck (measured on null data: 0.9378 vs 0.9390 per residual, enough
-    # to flip a ranking through the held-out score)
+    # fairness: a nested mechanism (at "off" it is the base model) that ended at "off"
+    # (within 2 SD) with a lower in-sample cost than none found a better point of the base
+    # model itself (the fits stop at a tolerance); restart none from there (once, from the
+    # best such), so that no candidate can win by convergence luck (measured on null
+    # data: 0.9378 vs 0.9390 per residual, enough to flip a ranking through the held-out
+    # score). A nested fit away from "off" is lower because of its mechanism: no restart.
     base_c = cands[NONE]
-    for name in chosen[1:]:
+
+    def _at_off(fr, mech) -> bool:
+        # its own parameters within 2 SD of "off": the fit is a point of the base model
+        return all(abs(fr.values[p.spec.name] - p.off) <= max(2 * fr.sds.get(p.spec.name, 0.0), 1e-12)
+                   for p in mech.parameters if p.off is not None)
+
+    restart_from = sorted((n for n in chosen[1:] if MECHANISMS[n].nested and _at_off(cands[n].fine, MECHANISMS[n])
+                           and cands[n].fine.cost_per_sample < base_c.fine.cost_per_sample * (1 - 1e-9)),
+                          key=lambda n: cands[n].fine.cost_per_sample)[:1]
+    for name in restart_from:
         c = cands[name]
         mech = MECHANISMS[name]
-        if mech.nested and c.fine.cost_per_sample < base_c.fine.cost_per_sample * (1 - 1e-9):
-            start = _base_part(c.fine.spec, mech)
-            prob = FitProblem(predictor, start, list(base_free), progress=progress, label="refine none (restart)",
-                              nuisance=base_c.fine.problem.nuisance)
-            fr = fit(prob, max_nfev=refine_nfev)
-            if fr.cost_per_sample < base_c.fine.cost_per_sample:
-                base_c.fine = fr
-                notes.append(f"none restarted from the base-model part of the {name} fit "
-                             f"(in-sample cost {fr.cost_per_sample:.6g} per residual)")
+        start = _base_part(c.fine.spec, mech)
+        prob = FitProblem(predictor, start, list(base_free), progress=progress, label="refine none (restart)",
+                          nuisance=base_c.fine.problem.nuisance)
+        fr = fit(prob, max_nfev=refine_nfev)
+        if fr.cost_per_sample < base_c.fine.cost_per_sample:
+            base_c.fine = fr
+            notes.append(f"none restarted from the base-model part of the {name} fit "
+                         f"(in-sample cost {fr.cost_per_sample:.6g} per residual)")
     if progress is not None:
         progress.stage("held-out refits", expected_ticks=len(chosen) * (loo_iter + 1))
     for name in chosen:

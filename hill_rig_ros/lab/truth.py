@@ -171,7 +171,9 @@ def write_truth_dataset(out_dir: str | Path, truth: Truth, protocol: str | Path 
                              variant=spec.variant, extensions=spec.extensions)
         offset = float(truth.force_offset_sd_N * rng.standard_normal()) if pt.mode is Mode.ISOMETRIC else 0.0
         seen = dataclasses.replace(res) if hasattr(res, "__dataclass_fields__") else res
-        seen.height_m = res.height_m + truth.position_noise_sd_m * rng.standard_normal(res.height_m.size)
+        jitter = truth.position_noise_sd_m * rng.standard_normal(res.height_m.size)
+        jitter[0] = 0.0     # the encoder is zeroed on the resting load at the trial start
+        seen.height_m = res.height_m + jitter
         seen.f_mtc_N = res.f_mtc_N + offset + truth.force_noise_sd_N * rng.standard_normal(res.f_mtc_N.size)
         trial_seed = int(ss.generate_state(1)[0])
         readings = instrument_readings(seen, config.instruments, seed=trial_seed)
