@@ -69,21 +69,6 @@ def dataset_has_curves(dataset_dir) -> bool:
     return _Path(dataset_dir).is_dir() and bool(read_curves(dataset_dir))
 
 
-def _finite(x):
-    """JSON-ready copy: numpy scalars -> Python, non-finite numbers -> None."""
-    if isinstance(x, dict):
-        return {str(k): _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    return x
-
-
 def _rmse(d: np.ndarray | None) -> float | None:
     if d is None or d.size == 0 or not np.all(np.isfinite(d)):
         return None
@@ -265,7 +250,7 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
         "margin": float(rk.margin) if math.isfinite(rk.margin) else 0.0,
         "margin_groups_fraction": api._num(rk.margin_groups),
         "penalty_per_parameter": api._num(rk.penalty_per_param),
-        "goodness_of_fit": api._clean(vd.goodness) if hasattr(api, "_clean") else None,
+        "goodness_of_fit": api._clean(vd.goodness),
         "findings": findings, "notes": rk.notes + vd.notes,
         "gain": gain,
         "stated": stated,
@@ -279,7 +264,7 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
         "causes_known": list(mechanism_names()) + ["unexplained"],
         "timing": {"seconds": round(_time.perf_counter() - t0, 2), "simulations": n_sims},
     }
-    result = _finite(result)
+    result = api._clean(result)   # the lab's one JSON cleaner (RESULT.json of trial datasets)
     if json_path is not None:
         p = _Path(json_path)
         p.parent.mkdir(parents=True, exist_ok=True)
