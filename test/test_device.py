@@ -76,7 +76,8 @@ def test_a_trial_on_device_ticks_reproduces_the_core():
         ok, msg = dev.start_trial(plan)
         assert ok and msg == "trial 1 starts at the next tick: 150 samples"
         assert dev.start_trial(plan) == (False, "trial 1 is running; call ~/reset to abort it first")
-        assert out.ended.wait(10.0)
+        # generous bound: a fresh numba cache compiles the stepper on first use (~6 s idle)
+        assert out.ended.wait(120.0)
     finally:
         dev.stop()
     rows = np.concatenate(out.rows)

@@ -14,14 +14,12 @@ experiment client, the recorder and the model lab's dataset generator. No ROS im
 """
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
 from ..checks import check_number
+from ..resources import load_yaml, share_file
 from ..model import Mode, TrialPlan
 from .plan import make_plan
 
@@ -97,30 +95,13 @@ class Protocol:
         return sum(t.rest_s for t in self.trials)
 
 
-def _share_file(rel: str) -> Path:
-    """A file of config/ in the source tree, the ament index or the installed share
-    directory (FileNotFoundError listing where it looked)."""
-    here = Path(__file__).resolve()
-    candidates = [here.parents[2] / rel,
-                  Path(sys.prefix) / "share" / "hill_rig_ros" / rel]
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.insert(1, Path(get_package_share_directory("hill_rig_ros")) / rel)
-    except Exception:  # not in an ament index
-        pass
-    for c in candidates:
-        if c.is_file():
-            return c
-    raise FileNotFoundError(f"{rel} not found (looked in: " + ", ".join(map(str, candidates)) + ")")
-
-
 def protocol_path(protocol: str | Path | None = None) -> Path:
     """The file of a protocol: a path, or a shipped protocol's name (``paper``, the
     default, ``reduced``, ``tiny``: config/protocol_NAME.yaml)."""
     if protocol is None:
         protocol = "paper"
     if isinstance(protocol, str) and protocol in PROTOCOL_NAMES:
-        return _share_file(f"config/protocol_{protocol}.yaml")
+        return share_file(f"config/protocol_{protocol}.yaml")
     return Path(protocol)
 
 
@@ -262,12 +243,7 @@ def load_protocol(path: str | Path | None = None, *, l_m0_m: float) -> Protocol:
     """Read and expand a protocol file or a shipped protocol by name (``protocol_path``;
     default the paper's, config/protocol_paper.yaml)."""
     p = protocol_path(path)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{p}: protocol file not found") from None
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{p}: not valid YAML: {exc}") from None
+    data = load_yaml(p, what="protocol file")
     return parse_protocol(data, l_m0_m=l_m0_m, source=str(p))
 
 
