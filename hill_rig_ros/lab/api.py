@@ -43,9 +43,11 @@ RESULT_FORMAT = "hill-rig-lab-result/2"
 UNEXPLAINED = "unexplained"
 
 #: Defaults: the paper protocol in ~2 minutes on 2 cores.
-THOROUGH = dict(base_nfev=40, screen_nfev=12, refine_nfev=25, top=3, n_draws=4, loo_iter=2, screen_starts=2)
+THOROUGH = dict(base_nfev=40, screen_nfev=12, refine_nfev=25, top=3, n_draws=4, loo_iter=2, screen_starts=2,
+                polish_nfev=25)
 #: Reduced effort for tests and quick looks.
-FAST = dict(base_nfev=30, screen_nfev=8, refine_nfev=15, top=2, n_draws=2, loo_iter=1, screen_starts=2)
+FAST = dict(base_nfev=30, screen_nfev=8, refine_nfev=15, top=2, n_draws=2, loo_iter=1, screen_starts=2,
+            polish_nfev=15)
 
 
 def write_json_atomic(path: str | Path, doc: dict) -> Path:
@@ -378,6 +380,8 @@ def _run(dataset_dir, params, free, windows, opts, workers, prog: Progress, pena
                   refine_nfev=opts["refine_nfev"], penalty=penalty, progress=prog, loo_iter=opts["loo_iter"],
                   screen_starts=opts.get("screen_starts", 1))
         vd = judge(rk, tolerance)
+        if vd.cause == UNEXPLAINED and opts.get("polish_nfev", 0) > 0:
+            vd = _polish(rk, vd, file_spec, opts, tolerance, prog)
         base_c = rk.candidates[NONE]
         base_final = base_c.fine or base
         cause = vd.cause
@@ -477,6 +481,33 @@ def _run(dataset_dir, params, free, windows, opts, workers, prog: Progress, pena
                  "extended": final if ext_c else None, "predictor": pr, "data_features": data_f,
                  "report": report_args}
     return result, internals
+
+
+def _polish(rk, vd, file_spec, opts, tolerance, prog):
+    """Before answering "unexplained", fit ``none`` and the best candidate further from
+    where the refinement stopped (``polish_nfev`` more evaluations; honest folds and
+    verdict again): the answer must not be "unexplained" only because the optimiser's
+    budget ran out (measured: in-library cases at chi^2/N 1.7-2.0 after the fast budget)."""
+    prog.stage("polish", expected_ticks=2 * (opts["polish_nfev"] + 2))
+    changed = False
+    for name in dict.fromkeys([NONE, vd.best_candidate]):
+        c = rk.candidates.get(name)
+        if c is None or c.fine is None:
+            continue
+        fr = fit(c.fine.problem, z0=c.fine.z, max_nfev=opts["polish_nfev"])
+        if fr.cost_per_sample < c.fine.cost_per_sample:
+            groups = c.loo.score_groups if c.loo is not None else []
+            c.fine = fr
+            c.loo = loo_refit(fr, file_spec, n_iter=opts["loo_iter"])
+            c.loo.score_groups = [g for g in c.loo.by_group if not groups or g in groups]
+            c.score = c.loo.score_over(c.loo.score_groups) + rk.penalty_per_param * c.n_params
+            changed = True
+    if not changed:
+        return vd
+    out = judge(rk, tolerance)
+    out.notes.insert(0, f"none and {vd.best_candidate} were fitted further ({opts['polish_nfev']} more "
+                        f"evaluations) before the verdict")
+    return out
 
 
 def _noise_summary(trials):
