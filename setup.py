@@ -96,8 +96,6 @@ setup(
             "ros-kilted-diagnostic-msgs~=5.5.1",
             "ros-kilted-rosgraph-msgs~=2.3.0",
             "ros-kilted-rmw-fastrtps-cpp~=9.3.3",
-            # the experiment client and the main job's ROS path write rosbag2 by default
-            "rosbags>=0.11,<0.12",
         ],
         "test": [
             "pytest>=8.0,<10",
