@@ -83,41 +83,40 @@ def _rmse(parts: Sequence[np.ndarray]) -> float | None:
     return float(math.sqrt(float(np.mean(a * a))))
 
 
-def _heldout_errors(trials: Sequence[LabTrial], pr: Predictor, lr: LooResult, offsets: bool = False) -> dict:
-    """Velocity (m/s) and force (N) errors of held-out predictions, per trial."""
-    vel, force = {}, {}
+def _heldout_predictions(trials: Sequence[LabTrial], pr: Predictor, lr: LooResult):
+    """(trial, its successful held-out prediction) for every trial of every left-out group."""
     for g, preds in lr.predictions.items():
         for i, t in enumerate(trials):
             if t.group != g:
                 continue
             p = preds.get(pr.trial_condition[i])
-            if p is None or not p.ok:
-                continue
-            idx = t.residual_index
-            if t.mode == "isometric":
-                e = p.force_N[np.minimum(idx, p.force_N.size - 1)] - t.force_N[idx]
-                # a transducer offset is a per-trial nuisance, not model error
-                force[t.name] = e - float(np.mean(e)) if offsets else e
-            else:
-                v = p.velocity_m_per_s
-                vel[t.name] = v[np.minimum(idx, v.size - 1)] - t.velocity_m_per_s[idx]
+            if p is not None and p.ok:
+                yield t, p
+
+
+def _heldout_errors(trials: Sequence[LabTrial], pr: Predictor, lr: LooResult, offsets: bool = False) -> dict:
+    """Velocity (m/s) and force (N) errors of held-out predictions, per trial."""
+    vel, force = {}, {}
+    for t, p in _heldout_predictions(trials, pr, lr):
+        idx = t.residual_index
+        if t.mode == "isometric":
+            e = p.force_N[np.minimum(idx, p.force_N.size - 1)] - t.force_N[idx]
+            # a transducer offset is a per-trial nuisance, not model error
+            force[t.name] = e - float(np.mean(e)) if offsets else e
+        else:
+            v = p.velocity_m_per_s
+            vel[t.name] = v[np.minimum(idx, v.size - 1)] - t.velocity_m_per_s[idx]
     return {"velocity": vel, "force": force}
 
 
 def _feature_errors(trials, pr, lr: LooResult, data_f) -> dict[str, list[float]]:
     out: dict[str, list[float]] = {}
-    for g, preds in lr.predictions.items():
-        for i, t in enumerate(trials):
-            if t.group != g:
-                continue
-            p = preds.get(pr.trial_condition[i])
-            if p is None or not p.ok:
-                continue
-            mf = D.model_features(t, p, smooth=False)
-            for name, dv in data_f[t.name].values.items():
-                mv = mf.values.get(name, float("nan"))
-                if math.isfinite(dv) and math.isfinite(mv):
-                    out.setdefault(name, []).append(abs(mv - dv))
+    for t, p in _heldout_predictions(trials, pr, lr):
+        mf = D.model_features(t, p, smooth=False)
+        for name, dv in data_f[t.name].values.items():
+            mv = mf.values.get(name, float("nan"))
+            if math.isfinite(dv) and math.isfinite(mv):
+                out.setdefault(name, []).append(abs(mv - dv))
     return out
 
 

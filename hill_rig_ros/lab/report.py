@@ -46,14 +46,19 @@ def _preds(predictor, fitres):
     return predictor.predict(fitres.spec)
 
 
+def _first_per(trials, mode, key="load_kg"):
+    """Indices of the first trial of ``mode`` at each value of ``key`` (repeats look alike)."""
+    seen, idx = set(), []
+    for i, t in enumerate(trials):
+        if t.mode == mode and getattr(t, key) not in seen:
+            seen.add(getattr(t, key))
+            idx.append(i)
+    return idx
+
+
 def _velocity_figure(path, trials, pr, pb, pe, ext_name, pa=None):
     plt = _plt()
-    sel = [i for i, t in enumerate(trials) if t.mode == "concentric"]
-    seen, idx = set(), []
-    for i in sel:  # one panel per load (the first repetition)
-        if trials[i].load_kg not in seen:
-            seen.add(trials[i].load_kg)
-            idx.append(i)
+    idx = _first_per(trials, "concentric")  # one panel per load
     if not idx:
         return False
     rows, cols = _grid(len(idx))
@@ -89,18 +94,27 @@ def _velocity_figure(path, trials, pr, pb, pe, ext_name, pa=None):
     return True
 
 
+def _finish_single(plt, fig, ax, path, xlabel, ylabel, title, ncol=1):
+    """Label, save and close a one-axes figure; True (it was written)."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=ncol)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
 def _fv_figure(path, trials, pr, pb, pe, ext_name, g=9.81):
     plt = _plt()
-    idx = [i for i, t in enumerate(trials) if t.mode == "quick_release"]
+    idx = _first_per(trials, "quick_release")
     if not idx:
         return False
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    seen = set()
     for i in idx:
         t = trials[i]
-        if t.load_kg in seen:
-            continue
-        seen.add(t.load_kg)
         k0 = int(round((t.release_s + 0.01) * t.sample_rate_hz))  # m(g+a) is valid from ~10 ms on
         k1 = int(round(t.window[1] * t.sample_rate_hz))
         f_data = t.load_kg * (g + t.acceleration_m_per_s2[k0:k1])
@@ -112,29 +126,18 @@ def _fv_figure(path, trials, pr, pb, pe, ext_name, g=9.81):
                 continue
             p = preds[c]
             ax.plot(p.velocity_m_per_s[ka:k1], p.force_N[ka:k1], style, color=line.get_color(), lw=1)
-    ax.set_xlabel("MTC shortening velocity (m/s)")
-    ax.set_ylabel("MTC force (N)")
-    ax.set_title(f"quick release: data (dots), base (dashed), {ext_name or 'no extension'} (solid)", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return True
+    return _finish_single(plt, fig, ax, path, "MTC shortening velocity (m/s)", "MTC force (N)",
+                          f"quick release: data (dots), base (dashed), {ext_name or 'no extension'} (solid)")
 
 
 def _iso_figure(path, trials, pr, pb, pe, ext_name):
     plt = _plt()
-    idx = [i for i, t in enumerate(trials) if t.mode == "isometric"]
+    idx = _first_per(trials, "isometric", key="length_m")
     if not idx:
         return False
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    seen = set()
     for i in idx:
         t = trials[i]
-        if t.length_m in seen:
-            continue
-        seen.add(t.length_m)
         line, = ax.plot(t.time_s, t.force_N, lw=0.6, alpha=0.7, label=f"{t.length_m * 1e3:.1f} mm")
         c = pr.trial_condition[i]
         for preds, style in ((pb, "--"), (pe, "-")):
@@ -142,15 +145,9 @@ def _iso_figure(path, trials, pr, pb, pe, ext_name):
                 continue
             p = preds[c]
             ax.plot(p.time_s, p.force_N, style, color=line.get_color(), lw=1)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("force (N)")
-    ax.set_title(f"isometric: data (thin), base (dashed), {ext_name or 'no extension'} (solid)", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return True
+    return _finish_single(plt, fig, ax, path, "time (s)", "force (N)",
+                          f"isometric: data (thin), base (dashed), {ext_name or 'no extension'} (solid)",
+                          ncol=2)
 
 
 def _spectra_figure(path, trials, pr, pb, pe, ext_name):
@@ -160,11 +157,7 @@ def _spectra_figure(path, trials, pr, pb, pe, ext_name):
         return False
     fig, axes = plt.subplots(len(modes), 2, figsize=(10, 3.2 * len(modes)), sharey=True, squeeze=False)
     for row, mode in enumerate(modes):
-        seen, idx = set(), []
-        for i, t in enumerate(trials):   # one line per condition (repeats look alike)
-            if t.mode == mode and t.load_kg not in seen:
-                seen.add(t.load_kg)
-                idx.append(i)
+        idx = _first_per(trials, mode)   # one line per condition
         cmap = plt.get_cmap("viridis")
         for col, (preds, title) in enumerate(((pb, "base model"), (pe, ext_name or "no extension"))):
             ax = axes[row, col]
