@@ -13,6 +13,7 @@ separate processes, started and killed by the test, on a short protocol in sim t
 References: the protocol file written here (its trial count and order), the recording
 format's reader (which verifies each CSV against its JSON's SHA-256), the manifest.
 """
+import contextlib
 import json
 import os
 import resource
@@ -53,6 +54,20 @@ def _start_rig(env, log):
 
 def _client_cmd(protocol, out, *extra):
     return [_exe("experiment_client"), "--protocol", str(protocol), "--out", str(out), *extra]
+
+
+@contextlib.contextmanager
+def _client_running(protocol, out, env, *, after_trials: int):
+    """The experiment client on ``protocol``, yielded once ``after_trials`` trials are on
+    disk; killed on the way out if it still runs."""
+    client = subprocess.Popen(_client_cmd(protocol, out), env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_trials(out, after_trials, client)
+        yield client
+    finally:
+        if client.poll() is None:
+            client.kill()
 
 
 def _stop(proc):
@@ -129,15 +144,9 @@ def setup(tmp_path, ros_localhost_env):
 def test_client_killed_mid_protocol_then_resume_finishes_without_duplicates(setup, tmp_path):
     proto, env, _ = setup
     out = tmp_path / "data"
-    client = subprocess.Popen(_client_cmd(proto, out), env=env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.PIPE, text=True)
-    try:
-        _wait_for_trials(out, 4, client)
+    with _client_running(proto, out, env, after_trials=4) as client:
         client.send_signal(signal.SIGKILL)
         client.wait(timeout=10)
-    finally:
-        if client.poll() is None:
-            client.kill()
     before = _assert_intact(out)
     assert 4 <= len(before) < N_TRIALS, len(before)
     r = subprocess.run(_client_cmd(proto, out, "--resume"), env=env, capture_output=True,
@@ -154,10 +163,7 @@ def test_client_killed_mid_protocol_then_resume_finishes_without_duplicates(setu
 def test_rig_killed_mid_protocol_client_gives_up_within_30_s(setup, tmp_path):
     proto, env, rig = setup
     out = tmp_path / "data"
-    client = subprocess.Popen(_client_cmd(proto, out), env=env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.PIPE, text=True)
-    try:
-        _wait_for_trials(out, 3, client)
+    with _client_running(proto, out, env, after_trials=3) as client:
         rig.send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
         try:
@@ -165,9 +171,6 @@ def test_rig_killed_mid_protocol_client_gives_up_within_30_s(setup, tmp_path):
         except subprocess.TimeoutExpired:
             raise AssertionError("the client still hangs 30 s after the rig died") from None
         waited = time.monotonic() - t_kill
-    finally:
-        if client.poll() is None:
-            client.kill()
     err = client.stderr.read()
     assert client.returncode == 2, err[-2000:]
     assert "stopped answering" in err and "--resume" in err, err[-2000:]
