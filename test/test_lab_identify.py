@@ -150,10 +150,10 @@ def test_a_hung_worker_changes_no_result(clean_dataset, monkeypatch):
     real = S._simulate
     parent = os.getpid()
 
-    def hangs_in_worker(spec, cond):
+    def hangs_in_worker(spec, cond, index=None):
         if os.getpid() != parent and cond.mode == "isometric" and cond.length_m > 0.066:
             time.sleep(30.0)
-        return real(spec, cond)
+        return real(spec, cond, index)
 
     trials = labdata.load_dataset(clean_dataset)
     spec = base_spec(load_config())

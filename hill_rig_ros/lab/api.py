@@ -43,11 +43,11 @@ RESULT_FORMAT = "hill-rig-lab-result/2"
 UNEXPLAINED = "unexplained"
 
 #: Defaults: the paper protocol in ~2 minutes on 2 cores.
-THOROUGH = dict(base_nfev=40, screen_nfev=12, refine_nfev=25, top=3, n_draws=4, loo_iter=2, screen_starts=2,
-                polish_nfev=25)
+THOROUGH = dict(base_nfev=80, screen_nfev=12, refine_nfev=60, top=3, n_draws=4, loo_iter=2, screen_starts=2,
+                polish_nfev=40)
 #: Reduced effort for tests and quick looks.
-FAST = dict(base_nfev=30, screen_nfev=8, refine_nfev=15, top=2, n_draws=2, loo_iter=1, screen_starts=2,
-            polish_nfev=15)
+FAST = dict(base_nfev=60, screen_nfev=8, refine_nfev=50, top=2, n_draws=2, loo_iter=1, screen_starts=2,
+            polish_nfev=30)
 
 
 def write_json_atomic(path: str | Path, doc: dict) -> Path:
@@ -377,7 +377,7 @@ def _run(dataset_dir, params, free, windows, opts, workers, prog: Progress, pena
         # 3. rank the candidates (before 2, whose model-side SDs reuse the refined base)
         rk = rank(pr, base, file_spec, base_free, top=opts["top"], screen_nfev=opts["screen_nfev"],
                   refine_nfev=opts["refine_nfev"], penalty=penalty, progress=prog, loo_iter=opts["loo_iter"],
-                  screen_starts=opts.get("screen_starts", 1))
+                  screen_starts=opts.get("screen_starts", 1), fresh_start=fit_start)
         vd = judge(rk, tolerance)
         if vd.cause == UNEXPLAINED and opts.get("polish_nfev", 0) > 0:
             vd = _polish(rk, vd, file_spec, opts, tolerance, prog)

@@ -105,6 +105,7 @@ class Condition:
     release_s: float | None
     duration_s: float
     transducer_compliance_m_per_N: float | None
+    repeat: int = 0     # the k-th repeat of a quick release (simulated per trial, simulate.conditions_of)
 
     def __post_init__(self):
         object.__setattr__(self, "mode", Mode(self.mode))

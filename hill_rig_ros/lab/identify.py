@@ -61,8 +61,9 @@ class NuisanceOptions:
     electromechanical delay after the recorded stimulation (0-10 ms); ``lengths``:
     l_SEE,0 and l_CE,opt within +-3 % / +-5 % of the parameter file; ``force_offsets``:
     one transducer offset per isometric trial (profiled out, no prior); ``fmax_variability``:
-    one F_max factor per trial (profiled out, linearised, Gaussian prior of SD
-    ``fmax_sd`` relative: the data determine it where a condition is repeated).
+    one F_max factor per trial (Gaussian prior of SD ``fmax_sd`` relative: the data
+    determine it where a condition is repeated), profiled out linearly for isometric and
+    concentric trials and simulated exactly for quick releases (``FitProblem.fmax_centre``).
     """
     extra_mass: bool = True
     delay: bool = True
@@ -97,6 +98,8 @@ class NuisanceOptions:
 
 #: relative F_max step for the per-trial F_max sensitivity
 FMAX_STEP = 1e-3
+#: a simulated per-trial F_max factor stays within 1 +- this (10 SD of the default prior)
+FMAX_RANGE = 0.3
 
 
 @dataclass
@@ -143,6 +146,17 @@ class FitProblem:
         # per-trial F_max sensitivity (noise units per relative F_max change), computed
         # at the start point on first use, or shared from another problem
         self._sens = sensitivity
+        # F_max factor per quick-release trial at which it is simulated (its "centre"): a
+        # light load released from the held force moves so far that a 1 % F_max change is
+        # far outside the linear profile (measured: 200 g, chi^2/N 15 000 linearised vs 1
+        # simulated), so the profile only corrects around a simulated factor, and the
+        # centres move to the profiled factors at every Jacobian (``jacobian``). They
+        # travel with the spec (Nuisance.fmax_factors): a problem started from a fit's spec
+        # starts from its centres.
+        at = dict(spec0.nuisance.fmax_factors)
+        self.fmax_centre: dict[int, float] = {
+            i: float(at.get(predictor.trial_condition[i], 1.0))
+            for i in range(len(self.trials)) if self._centred(i)}
         self.n_fun = 0
         self.n_jac = 0
         self._t0 = time.perf_counter()
@@ -196,7 +210,12 @@ class FitProblem:
     def spec_at(self, z: np.ndarray) -> ModelSpec:
         """The model at normalised parameters z (ValueError where the core rejects it)."""
         vals = self.values_of(z)
-        return set_values(self.spec0, {p.path: vals[p.name] for p in self.free})
+        spec = set_values(self.spec0, {p.path: vals[p.name] for p in self.free})
+        if self.fmax_centre or spec.nuisance.fmax_factors:
+            tc = self.predictor.trial_condition
+            factors = tuple(sorted((tc[i], c) for i, c in self.fmax_centre.items() if c != 1.0))
+            spec = dataclasses.replace(spec, nuisance=dataclasses.replace(spec.nuisance, fmax_factors=factors))
+        return spec
 
     # ---- residuals --------------------------------------------------------------------
     def _has_offset(self, i: int) -> bool:
@@ -204,6 +223,9 @@ class FitProblem:
 
     def _has_fmax(self, i: int) -> bool:
         return self.nuisance.fmax_variability and hasattr(self.trials[i], "condition")
+
+    def _centred(self, i: int) -> bool:
+        return self._has_fmax(i) and self.trials[i].mode == "quick_release"
 
     def _n_prior_rows(self, i: int) -> int:
         return 1 if self._has_fmax(i) else 0
@@ -238,33 +260,37 @@ class FitProblem:
         """Trial residual with its per-trial nuisances profiled out.
 
         Design columns: a constant (transducer offset, isometric, no prior) and the F_max
-        sensitivity g (F_max factor delta, prior SD fmax_sd). Minimises
-        |e + A x|^2 + x' L x over x and returns [e + A x*, sqrt(L) x*] (a residual vector
-        whose sum of squares is that minimum) and x* in SI terms."""
-        cols, prior, names = [], [], []
+        sensitivity g (relative change x of the F_max factor from the factor c at which the
+        trial was simulated, 1 unless ``fmax_centre``; prior SD fmax_sd on c (1 + x) - 1).
+        Minimises |e + A x|^2 + sum_k w_k (a_k x_k + b_k)^2 over x and returns
+        [e + A x*, sqrt(w) (a x* + b)] (a residual vector whose sum of squares is that
+        minimum) and x* in SI terms."""
+        cols, w, a, b, names = [], [], [], [], []
         if self._has_offset(i):
             cols.append(np.ones(e.size))
-            prior.append(0.0)
+            w.append(0.0), a.append(0.0), b.append(0.0)
             names.append("offset")
         g = self.sensitivity.get(i) if self._has_fmax(i) else None
+        c = self.fmax_centre.get(i, 1.0)
         if self._has_fmax(i):
             cols.append(np.zeros(e.size) if g is None else g)
-            prior.append(1.0 / self.nuisance.fmax_sd ** 2)
+            w.append(1.0 / self.nuisance.fmax_sd ** 2), a.append(c), b.append(c - 1.0)
             names.append("fmax")
         if not cols:
             return e, {}
         A = np.column_stack(cols)
-        L = np.diag(prior)
-        H = A.T @ A + L + 1e-12 * np.eye(len(cols))
-        x = -np.linalg.solve(H, A.T @ e)
+        w, a, b = np.array(w), np.array(a), np.array(b)
+        H = A.T @ A + np.diag(w * a * a) + 1e-12 * np.eye(len(cols))
+        x = -np.linalg.solve(H, A.T @ e + w * a * b)
         out = e + A @ x
         info = {}
         if "offset" in names:
             # data - model = offset: x (noise units) times sigma
             info["offset_N"] = float(x[names.index("offset")] * self.trials[i].sigma)
         if "fmax" in names:
-            info["fmax_factor"] = float(1.0 + x[names.index("fmax")])
-            out = np.concatenate([out, [math.sqrt(prior[names.index("fmax")]) * x[names.index("fmax")]]])
+            k = names.index("fmax")
+            info["fmax_factor"] = float(c * (1.0 + x[k]))
+            out = np.concatenate([out, [math.sqrt(w[k]) * (a[k] * x[k] + b[k])]])
         return out, info
 
     def trial_residual(self, i: int, pred: Prediction) -> np.ndarray:
@@ -371,6 +397,7 @@ class FitProblem:
         """Forward differences in z (backward at the upper bound), columns simulated in parallel."""
         z = np.asarray(z, float)
         cols = list(range(len(self.free))) if columns is None else list(columns)
+        self.recentre(z)
         r0 = self.residual_from(self.predictions(z))
         points, steps = [], []
         for j in cols:
@@ -388,6 +415,45 @@ class FitProblem:
         if self.progress is not None:
             self.progress.tick()
         return J
+
+    def recentre(self, z: np.ndarray) -> None:
+        """Move each quick release's simulated F_max factor to its profiled factor at z and
+        its F_max sensitivity to the new factor (one simulation of each such trial
+        more per call; deterministic, so the fit's path and result are too)."""
+        if not self.fmax_centre:
+            return
+        preds = self.predictions(z)
+        tc = self.predictor.trial_condition
+        moved = {}
+        for i, c in self.fmax_centre.items():
+            p = preds.get(tc[i])
+            if p is None or not p.ok:
+                continue
+            f = self.profile(i, self.raw_residual(i, p))[1].get("fmax_factor", c)
+            f = min(max(f, 1.0 - FMAX_RANGE), 1.0 + FMAX_RANGE)
+            if abs(f - c) > 1e-9:
+                moved[i] = f
+        if not moved:
+            return
+        self.fmax_centre.update(moved)
+        self._cache = None
+        try:
+            spec = self.spec_at(z)
+        except ValueError:
+            return
+        conds = sorted({tc[i] for i in moved})
+        up = dict(spec.nuisance.fmax_factors)
+        for ci in conds:
+            up[ci] = up.get(ci, 1.0) * (1.0 + FMAX_STEP)
+        bumped = dataclasses.replace(spec, nuisance=dataclasses.replace(spec.nuisance, fmax_factors=tuple(
+            sorted(up.items()))))
+        p0, p1 = self.predictor.predict_many([spec, bumped], conds)
+        sens = dict(self.sensitivity)      # a copy: problems that shared the start's keep theirs
+        for i in moved:
+            c = tc[i]
+            if p0[c].ok and p1[c].ok:
+                sens[i] = (self.raw_residual(i, p1[c]) - self.raw_residual(i, p0[c])) / FMAX_STEP
+        self._sens = sens
 
     # ---- rows of a subset of trials ----------------------------------------------------
     def rows(self, trials: Sequence[int]) -> np.ndarray:

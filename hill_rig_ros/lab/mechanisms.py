@@ -38,9 +38,13 @@ class Nuisance:
     """Rig quantities nobody wrote down, applied by the lab's simulate layer (not the
     core): ``extra_moving_mass_kg`` is added to every recorded load (reel and wire;
     weight and inertia); ``delay_s`` is the electromechanical delay between the
-    recorded stimulation and the muscle (the prediction is shifted by it)."""
+    recorded stimulation and the muscle (the stimulation reaches the muscle that much
+    later); ``fmax_factors`` are per-condition F_max factors ((condition index, factor)
+    pairs of the lab's Predictor: the centres of the per-trial F_max variability that
+    ``identify.FitProblem`` simulates exactly, see its ``fmax_centre``)."""
     extra_moving_mass_kg: float = 0.0
     delay_s: float = 0.0
+    fmax_factors: tuple[tuple[int, float], ...] = ()
 
 
 @dataclass(frozen=True)

@@ -173,8 +173,13 @@ def _base_part(spec: ModelSpec, mech) -> ModelSpec:
 
 
 def refine(predictor: Predictor, cand: Candidate, base_free: Sequence[ParameterSpec], max_nfev: int = 25,
-           progress: Callable[[str], None] | None = None) -> FitResult:
-    """Stage 2: all free base parameters plus the mechanism's own, warm start."""
+           progress: Callable[[str], None] | None = None, fresh_start: ModelSpec | None = None) -> FitResult:
+    """Stage 2: all free base parameters plus the mechanism's own, warm started from the
+    screen, and - for a mechanism, given ``fresh_start`` (the base fit's own start) - also
+    from ``fresh_start`` with the screened mechanism values: the lower cost wins. The
+    screen's base parameters were fitted without the mechanism and compensate for it; from
+    there the fit needed more evaluations than from the parameter file (measured, parallel
+    damping under nuisances: chi^2/N 1.6 after 100 evaluations vs 1.02 after 49)."""
     start = cand.best_fit.spec
     if cand.name == NONE:
         free = list(base_free)
@@ -186,7 +191,19 @@ def refine(predictor: Predictor, cand: Candidate, base_free: Sequence[ParameterS
             raise ValueError(f"refine {cand.name}: {p.name} = {v!r} outside [{p.lower}, {p.upper}]")
     nui = cand.best_fit.problem.nuisance
     prob = FitProblem(predictor, start, free, progress=progress, label=f"refine {cand.name}", nuisance=nui)
-    return fit(prob, max_nfev=max_nfev)
+    best = fit(prob, max_nfev=max_nfev)
+    if fresh_start is not None and cand.name != NONE:
+        mech = MECHANISMS[cand.name]
+        own = {p.spec.path: cand.best_fit.values[p.spec.name] for p in mech.parameters
+               if p.spec.name in cand.best_fit.values}
+        fresh = set_values(mech.apply(fresh_start, {p.spec.name: get_value(start, p.spec.path)
+                                                    for p in mech.parameters}), own)
+        prob2 = FitProblem(predictor, fresh, free, progress=progress, label=f"refine {cand.name} (fresh start)",
+                           nuisance=nui)
+        other = fit(prob2, max_nfev=max_nfev)
+        if other.cost_per_sample < best.cost_per_sample:
+            best = other
+    return best
 
 
 #: information (noise units per unit of normalised range^2) above which the remaining
@@ -431,7 +448,8 @@ def mech_params(name: str) -> int:
 
 def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
          base_free: Sequence[ParameterSpec], top: int = 3, screen_nfev: int = 12, refine_nfev: int = 25,
-         penalty: float | None = None, progress=None, loo_iter: int = 2, screen_starts: int = 2) -> Ranking:
+         penalty: float | None = None, progress=None, loo_iter: int = 2, screen_starts: int = 2,
+         fresh_start: ModelSpec | None = None) -> Ranking:
     """Screen, refine the best ``top`` and ``none``, score by leave-one-group-out.
 
     Refined candidates are scored by ``loo_refit`` (real refits and simulations);
@@ -448,10 +466,10 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
     chosen = [NONE] + [c.name for c in screened[:top]]
     notes = []
     if progress is not None:
-        progress.stage("refine", expected_ticks=len(chosen) * (refine_nfev + 2))
+        progress.stage("refine", expected_ticks=(2 * len(chosen) - 1) * (refine_nfev + 2))
     for name in chosen:
         c = cands[name]
-        c.fine = refine(predictor, c, base_free, max_nfev=refine_nfev, progress=progress)
+        c.fine = refine(predictor, c, base_free, max_nfev=refine_nfev, progress=progress, fresh_start=fresh_start)
         c.stage = "refined"
     # fairness: a nested mechanism (at "off" it is the base model) that ended at "off"
     # (within 2 SD) with a lower in-sample cost than none found a better point of the base

@@ -58,12 +58,17 @@ class Prediction:
 
 
 def conditions_of(trials: Sequence[LabTrial]) -> tuple[list[Condition], list[int]]:
-    """Distinct conditions and, per trial, the index of its condition."""
+    """Distinct conditions and, per trial, the index of its condition. A repeated quick
+    release is a condition of its own (``Condition.repeat``): its F_max factor is simulated
+    per trial (``identify.FitProblem.fmax_centre``)."""
     conds: list[Condition] = []
     index: dict[Condition, int] = {}
     of_trial = []
     for t in trials:
         c = t.condition
+        if c.mode == "quick_release":
+            while c in index:
+                c = dataclasses.replace(c, repeat=c.repeat + 1)
         if c not in index:
             index[c] = len(conds)
             conds.append(c)
@@ -80,19 +85,52 @@ def _delayed(x: np.ndarray, delay_s: float, dt_s: float = 1e-3) -> np.ndarray:
     return np.interp(k, np.arange(x.size), x)
 
 
-def _simulate(spec: ModelSpec, cond: Condition) -> Prediction:
-    """One condition through the core, with the lab's nuisances applied: the extra moving
-    mass is added to the load; the electromechanical delay shifts the prediction of an
-    isometric or concentric trial in time (both start at rest and are driven by the
-    stimulation alone, so a later stimulation is the same response later). A quick
-    release is not shifted: its motion starts at the release, ~1 s after the onset, when
-    the held force has settled whatever the delay."""
+def _simulate(spec: ModelSpec, cond: Condition, index: int | None = None) -> Prediction:
+    """One condition (the Predictor's condition ``index``) through the core, with the lab's
+    nuisances applied: the extra moving mass is added to the load; the condition's F_max
+    factor (``Nuisance.fmax_factors``) scales F_max; the electromechanical delay shifts
+    the prediction of an isometric or concentric trial in time (both start at rest and are
+    driven by the stimulation alone, so a later stimulation is the same response later).
+    A quick release is not a shifted copy (its release is a mechanical event at the
+    recorded time, whatever the delay): it is simulated with the stimulation onset moved
+    by the delay's whole milliseconds, and a fractional delay interpolates linearly
+    between the two neighbouring whole-millisecond simulations (exact at whole ms, and
+    continuous for the optimiser's finite differences)."""
+    nui = spec.nuisance
+    d = nui.delay_s
+    if cond.mode == "quick_release" and d > 0.0:
+        k = math.floor(d * 1000.0 + 1e-9)
+        frac = d * 1000.0 - k
+        lo = _simulate_one(spec, dataclasses.replace(cond, stim_on_s=cond.stim_on_s + k * 1e-3), index)
+        if frac < 1e-9 or not lo.ok:
+            return lo
+        hi = _simulate_one(spec, dataclasses.replace(cond, stim_on_s=cond.stim_on_s + (k + 1) * 1e-3), index)
+        if not hi.ok:
+            return hi
+        blend = (lambda a, b: None if a is None or b is None else (1.0 - frac) * a + frac * b)
+        return Prediction(True, lo.time_s, blend(lo.height_m, hi.height_m), blend(lo.force_N, hi.force_N),
+                          blend(lo.lift_off_time_s, hi.lift_off_time_s),
+                          load_velocity_m_per_s=blend(lo.load_velocity_m_per_s, hi.load_velocity_m_per_s))
+    pred = _simulate_one(spec, cond, index)
+    if d > 0.0 and pred.ok and cond.mode != "quick_release":
+        v = pred.load_velocity_m_per_s
+        pred = Prediction(True, pred.time_s, _delayed(pred.height_m, d), _delayed(pred.force_N, d),
+                          None if pred.lift_off_time_s is None else pred.lift_off_time_s + d,
+                          load_velocity_m_per_s=None if v is None else _delayed(v, d))
+    return pred
+
+
+def _simulate_one(spec: ModelSpec, cond: Condition, index: int | None) -> Prediction:
+    """The core's trial for ``cond`` (mass and F_max factor applied, no delay)."""
     cfg = spec.config
     if cond.mode == "isometric" and cond.transducer_compliance_m_per_N is not None and \
             cfg.instruments.transducer_compliance_m_per_N != cond.transducer_compliance_m_per_N:
         cfg = dataclasses.replace(cfg, instruments=dataclasses.replace(
             cfg.instruments, transducer_compliance_m_per_N=cond.transducer_compliance_m_per_N))
     nui = spec.nuisance
+    factor = dict(nui.fmax_factors).get(index, 1.0) if nui.fmax_factors else 1.0
+    if factor != 1.0:
+        cfg = dataclasses.replace(cfg, muscle=dataclasses.replace(cfg.muscle, F_max_N=cfg.muscle.F_max_N * factor))
     load = cond.load_kg
     if load is not None and nui.extra_moving_mass_kg:
         load = load + nui.extra_moving_mass_kg
@@ -112,13 +150,7 @@ def _simulate(spec: ModelSpec, cond: Condition) -> Prediction:
     v = None
     if cond.mode != "isometric" and spec.extensions.series_compliance_m_per_N == 0.0:
         v = -np.asarray(r.v_m_m_per_s, float)
-    lift = r.lift_off_time_s
-    d = nui.delay_s
-    if d > 0.0 and cond.mode != "quick_release":
-        h, f = _delayed(h, d), _delayed(f, d)
-        v = None if v is None else _delayed(v, d)
-        lift = None if lift is None else lift + d
-    return Prediction(True, r.time_s, h, f, lift, load_velocity_m_per_s=v)
+    return Prediction(True, r.time_s, h, f, r.lift_off_time_s, load_velocity_m_per_s=v)
 
 
 #: stall deadlines of a worker job (s): job + per simulation; they never change a result
@@ -139,7 +171,7 @@ def _worker_main(conn, conditions) -> None:
         if msg is None:
             return
         job, spec, cis = msg
-        conn.send((job, [(ci, _simulate(spec, conditions[ci])) for ci in cis]))
+        conn.send((job, [(ci, _simulate(spec, conditions[ci], ci)) for ci in cis]))
 
 
 class _Worker:
@@ -301,7 +333,7 @@ class Predictor:
                                 # same result as the worker would have given: computed here,
                                 # without a deadline (the core's step limit bounds it)
                                 self.n_timeouts += 1
-                                results[head][ci] = _simulate(jobs[head][0], self.conditions[ci])
+                                results[head][ci] = _simulate(jobs[head][0], self.conditions[ci], ci)
                     else:
                         retry.extend((head, ci) for ci in jobs[head][1])
         if retry:
@@ -316,7 +348,7 @@ class Predictor:
         conds = list(range(len(self.conditions))) if conditions is None else list(conditions)
         self.n_simulations += len(specs) * len(conds)
         if not self._pool:
-            return [{ci: _simulate(sp, self.conditions[ci]) for ci in conds} for sp in specs]
+            return [{ci: _simulate(sp, self.conditions[ci], ci) for ci in conds} for sp in specs]
         # jobs of at most JOB_SIZE conditions (a stalled job costs at most its budget),
         # at least one per worker; longest conditions first (isometric trials are slow)
         order = sorted(conds, key=lambda ci: -self.conditions[ci].duration_s)
