@@ -1,4 +1,7 @@
 """Nuisances are parameters (issue 8, section 1): fitted, reported, switchable off."""
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 
@@ -84,3 +87,77 @@ def test_force_offsets_are_profiled_per_trial(tmp_path):
     e = (preds[pr.trial_condition[iso[0]]].force_N[trials[iso[0]].residual_index]
          - trials[iso[0]].force_N[trials[iso[0]].residual_index])
     assert nu[name]["offset_N"] == pytest.approx(-float(np.mean(e)), rel=1e-6)
+
+
+_QR_TWICE = """format: hill-rig-protocol/1
+name: quick_release_twice
+rest_s: 0.0
+timing:
+  isometric:     {stim_on_s: 0.1, stim_duration_s: 0.6, duration_s: 0.8}
+  quick_release: {stim_on_s: 0.0, stim_duration_s: 1.0, release_s: 0.6, duration_s: 1.0}
+series:
+  - {name: isometric, mode: isometric, lengths_rel: [1.00]}
+  - {name: quick_release, mode: quick_release, length_rel: 1.00, loads_kg: [0.2], repeats: 2}
+"""
+
+
+@pytest.fixture(scope="module")
+def qr_twice(tmp_path_factory):
+    """One 200 g quick release recorded twice, each with its own F_max (SD 2 %), white
+    sensor noise; parameters, mass and timing as in the file."""
+    d = tmp_path_factory.mktemp("lab_qr_twice")
+    proto = d / "protocol.yaml"
+    proto.write_text(_QR_TWICE)
+    truth = draw_truth(load_config(), np.random.default_rng(5), perturb=0.0, nuisances=False)
+    truth.fmax_sd = 0.02
+    write_truth_dataset(d / "data", truth, str(proto), seed=7)
+    return d / "data"
+
+
+def test_a_quick_release_delay_moves_the_stimulation_not_the_record(qr_twice):
+    from hill_rig_ros.model import Mode, simulate_trial
+    cfg = load_config()
+    trials = labdata.load_dataset(qr_twice)
+    t = next(t for t in trials if t.mode == "quick_release")
+    c = t.condition
+    p3 = _simulate(set_values(base_spec(cfg), {"nuisance.delay_s": 3e-3}), c)
+    # the definition: the stimulation reaches the muscle 3 ms later, the release stays put
+    plan = dataclasses.replace(c.plan, stim_on_s=c.stim_on_s + 3e-3)
+    ref = simulate_trial(cfg, Mode.QUICK_RELEASE, plan, load_kg=c.load_kg, length_m=c.length_m)
+    np.testing.assert_array_equal(p3.height_m, ref.height_m)
+    # continuous in the delay (the optimiser's finite differences need it)
+    p2 = _simulate(set_values(base_spec(cfg), {"nuisance.delay_s": 2e-3}), c)
+    p3m = _simulate(set_values(base_spec(cfg), {"nuisance.delay_s": 3e-3 - 1e-6}), c)
+    step = np.max(np.abs(p3.height_m - p2.height_m))
+    assert step > 0 and np.max(np.abs(p3m.height_m - p3.height_m)) < 2e-3 * step
+
+
+def test_repeated_quick_releases_are_simulated_at_their_own_f_max(qr_twice):
+    cfg = load_config()
+    trials = labdata.load_dataset(qr_twice)
+    qr = [i for i, t in enumerate(trials) if t.mode == "quick_release"]
+    truth = {trials[i].name: json.loads((qr_twice / f"{trials[i].name}.json").read_text())["simulation"]["fmax_factor"]
+             for i in qr}
+    assert abs(truth[trials[qr[0]].name] - truth[trials[qr[1]].name]) > 1e-3   # the draw differs per trial
+    nopts = NuisanceOptions(extra_mass=False, delay=False, lengths=False)
+    with Predictor(trials, workers=0) as pr:
+        assert pr.trial_condition[qr[0]] != pr.trial_condition[qr[1]]   # one simulation each
+        prob = FitProblem(pr, base_spec(cfg), free_specs(["F_max_N"]), nuisance=nopts)
+        z = prob.start_z()
+
+        def chi2(i):
+            p = prob.predictions(z)[pr.trial_condition[i]]
+            e = prob.profile(i, prob.raw_residual(i, p))[0][:trials[i].residual_index.size]
+            return float(e @ e) / e.size
+
+        linear = [chi2(i) for i in qr]
+        for _ in range(3):
+            prob.recentre(z)
+        simulated = [chi2(i) for i in qr]
+        got = prob.trial_nuisances(prob.predictions(z))
+    # the linear profile alone cannot follow a light load released from a different force
+    assert max(linear) > 10.0
+    # simulated at the profiled factor: the residual is the sensor noise, the factor the truth's
+    assert max(simulated) < 1.5, simulated
+    for i in qr:
+        assert got[trials[i].name]["fmax_factor"] == pytest.approx(truth[trials[i].name], abs=2e-3)
