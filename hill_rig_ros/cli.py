@@ -126,8 +126,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("main", help="the paper's story end to end: rig -> protocol -> model lab -> report")
     p.add_argument("--out", default="results/story", metavar="DIR", help="output directory (default results/story)")
-    p.add_argument("--params", metavar="FILE", default=None, help="parameter file of the rig's truth")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--params", metavar="FILE", default=None,
+                   help="parameter file the model lab is told (default config/table2.yaml); the rig's "
+                        "hidden truth is drawn around it (OUT/truth/)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the hidden truth's draw and of the rig's noise")
     _add_protocol_arg(p)
     p.add_argument("--offline", "--no-ros", dest="offline", action="store_true",
                    help="simulate the protocol offline instead of through ROS (byte-identical trials)")

@@ -1,15 +1,31 @@
 """The paper's story end to end (`hill-rig main`, the README's main command).
 
-1. The virtual rig, with Table 2 and force-dependent serial damping as the truth nobody
-   tells the lab, runs the paper's 48-trial protocol (Sect. 2.1.2) — through ROS (rig
-   node + experiment client, as fast as possible on sim time) when rclpy is installed,
-   else (or with ``--offline``) offline through the same acquisition layer
-   (``hill_rig_ros.protocol``), which gives byte-identical trial files.
-2. The model lab starts from the standard Hill model (no extra damping), shows the
-   eigenoscillation it predicts, names the missing mechanism, extends the model and
-   reports the held-out gain, with figures.
+1. A hidden truth is drawn (seeded by ``--seed``; ``lab.truth.draw_truth``): the muscle
+   of the parameter file the lab is given (default config/table2.yaml) with all 13 tuned
+   parameters perturbed by up to +-10 %, l_SEE,0 by +-1 % and l_CE,opt by +-2 %, plus
+   force-dependent serial damping at Table 2's magnitude (D_SE, R_SE of
+   config/table2.yaml). No extra mass, delay or F_max variability: the rig node cannot
+   apply them (its instruments add their own noise and quantisation). The truth is
+   written as a parameter file, ``OUT/truth/params.yaml``, and ``OUT/truth/truth.json``
+   (the draw: factors per parameter, mechanism and magnitude).
+2. The virtual rig, given only that truth file, runs the protocol (default the paper's
+   48 trials, Sect. 2.1.2) — through ROS (rig node + experiment client, as fast as
+   possible on sim time) when rclpy is installed, else (or with ``--offline``) offline
+   through the same acquisition layer (``hill_rig_ros.protocol``), which gives
+   byte-identical trial files.
+3. The model lab, given the user's parameter file and never OUT/truth/ (so the data are
+   not made by the lab's own model with its own file: no inverse crime), starts from the
+   standard Hill model, shows the eigenoscillation it predicts, names the missing
+   mechanism (or ``unexplained``), extends the model and reports the held-out gain.
+4. The truth is shown next to the answer: hidden mechanism and magnitude against the
+   fitted ones, the base parameters drawn against fitted, and whether the named cause is
+   the truth, ``unexplained`` or wrong.
 
-Outputs under OUT: dataset/ (the recorded trials), figures/, RESULT.json, report/.
+Outputs under OUT: truth/, dataset/ (the recorded trials), figures/, RESULT.json,
+report/, then the measured story in measured/.
+
+Exit code 0 whenever the story ran to its end, whatever the lab answered: ``unexplained``
+(or even a wrong cause) is the lab's answer, reported in words, not a crash. Errors raise.
 """
 from __future__ import annotations
 
@@ -19,9 +35,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from .figures import protocol_figures
-from .lab.api import analyze
-from .model import Variant, load_config
+from .lab.api import UNEXPLAINED, analyze, write_json_atomic
+from .lab.mechanisms import DEFAULT_FREE, MECHANISMS
+from .lab.truth import Truth, draw_truth
+from .model import Variant, load_config, write_config
 from .protocol import load_protocol, run_offline
 
 TRUTH = Variant.SERIAL_DAMPING_FORCE_DEPENDENT
@@ -37,7 +57,27 @@ def _ros_available() -> bool:
     return importlib.util.find_spec("rclpy") is not None
 
 
-def _acquire(dataset: Path, params: str | None, seed: int, protocol: str | None, use_ros: bool) -> None:
+def story_truth(params: str | Path | None, seed: int) -> Truth:
+    """The story's hidden truth (module docstring, step 1), drawn around ``params``."""
+    config = load_config(params)
+    table2 = load_config().muscle  # Table 2's magnitude of the damping, whatever file the lab gets
+    return draw_truth(config, np.random.default_rng(seed), TRUTH.value,
+                      magnitude={"D_SE": table2.D_SE, "R_SE": table2.R_SE},
+                      nuisances=False, sensor_noise=False)
+
+
+def write_truth(truth: Truth, truth_dir: Path, *, told: str, seed: int) -> Path:
+    """OUT/truth/params.yaml (the rig's parameter file) and truth.json; returns the former."""
+    path = write_config(truth.spec.config, truth_dir / "params.yaml", header=(
+        f"The hidden truth of `hill-rig main --seed {seed}` (hill_rig_ros.story): the rig simulates\n"
+        f"this file with variant {truth.spec.variant.value}; the model lab is told {told}\n"
+        "and never reads this directory. Drawn by hill_rig_ros.lab.truth.draw_truth (truth.json)."))
+    write_json_atomic(truth_dir / "truth.json", {**truth.as_dict(), "seed": seed, "parameter_file": str(path),
+                                                 "parameter_file_told_to_the_lab": told})
+    return path
+
+
+def _acquire(dataset: Path, params: str, seed: int, protocol: str | None, use_ros: bool) -> None:
     """Record the protocol through ROS (rig node + experiment client, sim time) or
     offline; both give byte-identical trial files for the same seed."""
     if use_ros and not _ros_available():
@@ -57,37 +97,104 @@ def _acquire(dataset: Path, params: str | None, seed: int, protocol: str | None,
     run_offline(proto, dataset, config, variant=TRUTH, seed=seed, progress=progress)
 
 
+def verdict(truth: Truth, cause: str) -> str:
+    """'truth' (the hidden mechanism, or the simpler one it reduces to when the data
+    cannot tell them apart, e.g. R_SE indistinguishable from 1), 'unexplained' or 'wrong'."""
+    if cause == truth.expected_cause:
+        return "truth"
+    mech = MECHANISMS.get(truth.mechanism)
+    if mech is not None and mech.reduces_to is not None and cause == mech.reduces_to[0]:
+        return "truth"
+    return UNEXPLAINED if cause == UNEXPLAINED else "wrong"
+
+
+def _fmt(x, sd=None) -> str:
+    if x is None:
+        return "n/a"
+    return f"{x:.4g}" if sd is None else f"{x:.4g} ± {sd:.2g}"
+
+
+def compare_with_truth(truth: Truth, told: str | Path | None, result: dict) -> list[str]:
+    """Lines putting the truth next to the lab's answer (step 4 of the module docstring)."""
+    cause = result["cause"]
+    v = verdict(truth, cause)
+    m = truth.spec.config.muscle
+    file_m = load_config(told).muscle
+    lines = [f"hidden: {truth.mechanism}, " + ", ".join(
+        f"{k} = {_fmt(x)}" for k, x in truth.mechanism_parameters.items())
+        + f" (d_SE,max = {m.d_SE_max_N_s_per_m:.4g} N s/m with the hidden muscle)"]
+    fitted = cause if cause != UNEXPLAINED else result.get("best_candidate")
+    params = result.get("parameters") or {}
+    row = next((r for r in result.get("ranking", []) if r["cause"] == fitted), None)
+    if fitted and row is not None and row["parameters"]:
+        vals = []
+        for k, x in row["parameters"].items():
+            sd = (params.get(k) or {}).get("sd") if cause == fitted else None
+            vals.append(f"{k} = {_fmt(x, sd)}")
+        if "d_SE_max_N_s_per_m" in params and cause == fitted:
+            p = params["d_SE_max_N_s_per_m"]
+            vals.append(f"d_SE,max = {_fmt(p['value'], p.get('sd'))} N s/m")
+        what = "named" if cause == fitted else "best candidate"
+        lines.append(f"{what}: {fitted}, " + ", ".join(vals))
+    words = {"truth": "the lab named the truth",
+             UNEXPLAINED: f"the lab said unexplained (best candidate {result.get('best_candidate')}, "
+                          f"explained fraction {_fmt(result.get('explained_fraction'))}): an honest answer, "
+                          "not the truth",
+             "wrong": f"the lab named {cause}, which is WRONG (hidden: {truth.mechanism})"}[v]
+    lines.append(f"verdict: {v}: {words}")
+    lines.append("base parameters: file -> hidden (factor) -> fitted")
+    for name in (*DEFAULT_FREE, "l_SEE0_m", "l_CE_opt_m"):
+        est = params.get(name) or {}
+        fit = _fmt(est.get("value"), est.get("sd")) if est else "not fitted"
+        if est and not est.get("identifiable", True):
+            fit += " (not identifiable)"
+        lines.append(f"  {name:14s} {getattr(file_m, name):.5g} -> {getattr(m, name):.5g} "
+                     f"(x{truth.base_factors[name]:.4f}) -> {fit}")
+    fitted_nuisance = [f"{k} = {_fmt(params[k]['value'], params[k].get('sd'))} {params[k].get('unit', '')}"
+                       for k in ("extra_moving_mass_kg", "delay_s") if k in params]
+    if fitted_nuisance:
+        lines.append("nuisances: hidden none (the rig has no extra mass or delay); fitted "
+                     + ", ".join(fitted_nuisance))
+    return lines
+
+
 def run_story(out: Path, *, params: str | None = None, seed: int = 0, use_ros: bool = True,
               protocol: str | None = None, effort: str = "thorough") -> int:
+    """The story (module docstring); returns 0 when it ran to its end (any verdict)."""
     t0 = time.perf_counter()
     out = Path(out)
-    dataset = out / "dataset"
-    if dataset.exists():
-        shutil.rmtree(dataset)
+    told = str(load_config(params).source)  # the file the lab is given (validated here, first)
+    dataset, truth_dir = out / "dataset", out / "truth"
+    for d in (dataset, truth_dir):
+        if d.exists():
+            shutil.rmtree(d)
     dataset.mkdir(parents=True)
-    _say(f"1/3 the rig runs the protocol (truth: Table 2 + {TRUTH.value}) -> {dataset}")
-    _acquire(dataset, params, seed, protocol, use_ros)
+    truth = story_truth(params, seed)
+    truth_file = write_truth(truth, truth_dir, told=told, seed=seed).resolve()  # trials name it
+    _say(f"1/3 the rig runs the protocol (truth: {truth_file}, {TRUTH.value}, hidden from the lab) -> {dataset}")
+    _acquire(dataset, str(truth_file), seed, protocol, use_ros)
     _say(f"    protocol recorded in {time.perf_counter() - t0:.1f} s")
 
     _say("2/3 figures of the recorded data (Figs. 5-7)")
     for f in protocol_figures(dataset, out / "figures"):
         print(f"  {f}")
 
-    _say("3/3 the model lab: identify the standard Hill model, find what it gets wrong, extend it")
-    result = analyze(dataset, params=params, json_path=out / "RESULT.json", report_dir=out / "report",
+    _say(f"3/3 the model lab (told {told}): identify the standard Hill model, find what it gets wrong, extend it")
+    result = analyze(dataset, params=told, json_path=out / "RESULT.json", report_dir=out / "report",
                      progress="bar", effort=effort)
     _say(f"cause named: {result['cause']} (margin {result.get('margin')})")
     gain = result.get("gain")
     if gain:
-        def fmt(x):
-            return "n/a" if x is None else f"{x:.4g}"
         _say("held-out gain: velocity RMSE {} -> {} m/s, force RMSE {} -> {} N".format(
-            *(fmt(gain.get(k)) for k in ("velocity_rmse_base_m_per_s", "velocity_rmse_extended_m_per_s",
-                                         "force_rmse_base_N", "force_rmse_extended_N"))))
+            *(_fmt(gain.get(k)) for k in ("velocity_rmse_base_m_per_s", "velocity_rmse_extended_m_per_s",
+                                          "force_rmse_base_N", "force_rmse_extended_N"))))
     _say(f"wrote {out / 'RESULT.json'} and {out / 'report'} in {time.perf_counter() - t0:.1f} s")
+    _say(f"the truth ({truth_dir / 'truth.json'}) next to the lab's answer:")
+    for line in compare_with_truth(truth, told, result):
+        print(f"  {line}", flush=True)
     from .measured_story import run_measured_story  # the measured story: the paper's own experiment
     run_measured_story(out / "measured", params=params)
-    return 0 if result["cause"] else 1
+    return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

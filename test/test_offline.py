@@ -4,8 +4,9 @@ assertions on the files they write.
 
 References: the protocol files' own numbers (config/protocol_tiny.yaml and
 protocol_reduced.yaml, read here with yaml, not through the package), the recording
-format's reader, physics (a concentric load rises, a heavier one less), and the truth of
-the story (Table 2 + force-dependent serial damping) that the lab must name.
+format's reader, physics (a concentric load rises, a heavier one less), and the hidden
+truth of the story (Table 2 perturbed as issue 8 states, + force-dependent serial damping
+at Table 2's D_SE, R_SE) that the lab, told only table2.yaml, must name.
 """
 import json
 import os
@@ -22,6 +23,9 @@ from hill_rig_ros.io.recording import read_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 L0 = 0.0615  # l_m,0 of config/table2.yaml, m
+#: the 13 parameters the paper tuned (Sect. 3.1), perturbed in the story's hidden truth
+TUNED = ("F_max_N", "A_rel0", "B_rel0_per_s", "dW_des", "nu_CE_des", "dW_asc", "nu_CE_asc",
+         "L_PEE0", "nu_PEE", "F_PEE", "dU_SEE_nll", "dU_SEE_l", "tau_q_s")
 
 
 def hill_rig(*args, cwd, timeout=300):
@@ -75,21 +79,38 @@ def test_hill_rig_simulate_one_trial_defaults_from_the_paper_protocol(tmp_path):
 
 def test_hill_rig_main_offline_tells_the_story_on_a_reduced_protocol(tmp_path):
     """The README's main command without ROS on the reduced protocol: dataset, figures,
-    RESULT.json and report, and the lab names the hidden truth."""
+    RESULT.json and report; the rig simulates a hidden truth that is *not* the lab's
+    parameter file (OUT/truth/params.yaml: Table 2 perturbed, plus force-dependent serial
+    damping), and the lab, told only table2.yaml, names that truth."""
     reduced = yaml.safe_load((REPO / "config" / "protocol_reduced.yaml").read_text())
+    table2 = yaml.safe_load((REPO / "config" / "table2.yaml").read_text())["muscle"]
     n = sum(len(s.get("lengths_rel", s.get("loads_kg", []))) for s in reduced["series"])
     r = hill_rig("main", "--offline", "--protocol", "reduced", "--effort", "fast", "--seed", "1",
                  "--out", "story", cwd=tmp_path, timeout=480)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     out = tmp_path / "story"
-    assert len(read_dataset(out / "dataset")) == n == 8
+    # the hidden truth differs from the file the lab is told, and the rig simulated it
+    hidden = yaml.safe_load((out / "truth" / "params.yaml").read_text())["muscle"]
+    for name in TUNED:
+        assert hidden[name] != table2[name] and abs(hidden[name] / table2[name] - 1) <= 0.1, name
+    assert (hidden["D_SE"], hidden["R_SE"]) == (table2["D_SE"], table2["R_SE"]) == (0.3, 0.01)
+    trials = read_dataset(out / "dataset", include_simulation=True)
+    assert len(trials) == n == 8
+    truth_file = (out / "truth" / "params.yaml").resolve()
+    assert {(t.simulation["variant"], Path(t.simulation["parameter_file"]).resolve()) for t in trials} == {
+        ("serial_damping_force_dependent", truth_file)}
     assert sorted(p.name for p in (out / "figures").glob("*.png")) == [
         "fig5_quick_release_force_velocity.png", "fig6_concentric_velocity.png", "fig7_isometric_force.png"]
     assert all(p.stat().st_size > 10_000 for p in (out / "figures").glob("*.png"))
     res = json.loads((out / "RESULT.json").read_text())
-    assert res["cause"] == "serial_damping_force_dependent"  # the truth of the story
+    # the lab was told table2.yaml, not the truth
+    assert Path(res["parameter_file"]).name == "table2.yaml"
+    assert "truth" not in Path(res["parameter_file"]).parts
+    # the truth of the story (or its simpler form when R_SE cannot be told from 1)
+    assert res["cause"] in ("serial_damping_force_dependent", "serial_damping_constant"), (
+        res["cause"], res["best_candidate"], res["explained_fraction"], res["goodness_of_fit"])
     assert (out / "report" / "report.md").is_file()
-    assert "cause named: serial_damping_force_dependent" in r.stdout
+    assert f"cause named: {res['cause']}" in r.stdout and "verdict: truth" in r.stdout
 
 
 def test_unwritable_output_is_refused_before_the_first_trial(tmp_path):

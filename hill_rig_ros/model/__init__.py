@@ -10,7 +10,7 @@ trial       timed trial plans and the batch simulator (what the model lab calls)
 from .parameters import (
     Activation, Config, ConfigError, Extensions, HatzeParameters, HillActivation, InstrumentParameters, Mode,
     ModePlanDefaults, MuscleParameters, Phase, ProtocolDefaults, RigParameters, Variant, default_config_path,
-    load_config,
+    load_config, write_config,
 )
 from .rig import DT_S, Rig, Sample, check_stim, length_range_m
 from .trial import TrialPlan, TrialResult, simulate_trial, simulate_trial_scipy
@@ -18,6 +18,6 @@ from .trial import TrialPlan, TrialResult, simulate_trial, simulate_trial_scipy
 __all__ = [
     "Activation", "Config", "ConfigError", "Extensions", "HatzeParameters", "HillActivation",
     "InstrumentParameters", "Mode", "ModePlanDefaults", "MuscleParameters", "Phase", "ProtocolDefaults",
-    "RigParameters", "Variant", "default_config_path", "load_config", "DT_S", "Rig", "Sample", "check_stim",
+    "RigParameters", "Variant", "default_config_path", "load_config", "write_config", "DT_S", "Rig", "Sample", "check_stim",
     "length_range_m", "TrialPlan", "TrialResult", "simulate_trial", "simulate_trial_scipy",
 ]

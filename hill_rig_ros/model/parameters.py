@@ -4,12 +4,15 @@ Günther, Schmitt & Wank (2007), Table 2. Every dataclass is frozen; derived con
 (K_SEE,nl, K_SEE,l, nu_SEE, K_PEE, d_SE,max, v_max,0, dVdF_*) are properties computed from
 the input parameters, never stored. ``load_config`` reads ``config/table2.yaml`` (or another
 file of the same shape) and validates every value with an exact message: which key, which
-value, what is allowed.
+value, what is allowed; ``write_config`` writes a Config as such a file (every field, so
+that loading it gives the same Config).
 """
 from __future__ import annotations
 
 import dataclasses
 import enum
+import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -21,7 +24,7 @@ __all__ = [
     "Mode", "Variant", "Activation", "HillActivation", "Phase",
     "MuscleParameters", "HatzeParameters", "RigParameters", "InstrumentParameters",
     "ProtocolDefaults", "ModePlanDefaults", "Extensions", "Config",
-    "load_config", "default_config_path", "ConfigError", "check_timing",
+    "load_config", "write_config", "default_config_path", "ConfigError", "check_timing",
 ]
 
 
@@ -419,3 +422,46 @@ def load_config(path: str | Path | None = None) -> Config:
         protocol=_protocol(data.get("protocol"), src),
         source=src,
     )
+
+
+def _plain(obj: Any) -> dict[str, Any]:
+    """A parameter dataclass as the mapping its section of the file holds."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        if f.name.startswith("_"):
+            continue
+        v = getattr(obj, f.name)
+        if isinstance(v, enum.Enum):
+            v = v.value
+        elif isinstance(v, tuple):
+            v = list(v)
+        elif dataclasses.is_dataclass(v):
+            v = {k: x for k, x in dataclasses.asdict(v).items() if x is not None}
+        out[f.name] = v
+    return out
+
+
+def write_config(config: Config, path: str | Path, *, header: str = "") -> Path:
+    """Write ``config`` as a parameter file (``load_config``'s schema, every field, floats
+    as repr so that they load bit for bit); ``header`` becomes ``#`` comment lines. Written
+    to a temporary name, fsynced and renamed: never a half-written file that loads."""
+    import yaml  # PyYAML, as load_yaml uses
+
+    doc = {"format": "hill-rig-params/1", "muscle": _plain(config.muscle), "hatze": _plain(config.hatze),
+           "rig": _plain(config.rig), "instruments": _plain(config.instruments),
+           "protocol": _plain(config.protocol)}
+    text = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
+    text += yaml.safe_dump(doc, sort_keys=False, default_flow_style=False)
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return p

@@ -1,0 +1,102 @@
+"""The parameter-file writer (``model.write_config``) and the main job's hidden truth.
+
+References: config/table2.yaml read with PyYAML directly (not through the package), the
+loader itself as the independent reader of what the writer wrote (write -> load_config ->
+every field equal), and the truth's draw ranges stated in issue 8 (13 tuned parameters
++-10 %, l_SEE,0 +-1 %, l_CE,opt +-2 %) and Table 2's D_SE = 0.3, R_SE = 0.01.
+"""
+import dataclasses
+import json
+import os
+
+import pytest
+import yaml
+
+from hill_rig_ros.model import ConfigError, default_config_path, load_config, write_config
+from hill_rig_ros.story import story_truth, verdict, write_truth
+
+TUNED = ("F_max_N", "A_rel0", "B_rel0_per_s", "dW_des", "nu_CE_des", "dW_asc", "nu_CE_asc",
+         "L_PEE0", "nu_PEE", "F_PEE", "dU_SEE_nll", "dU_SEE_l", "tau_q_s")
+SECTIONS = ("muscle", "hatze", "rig", "instruments", "protocol")
+
+
+def _number(v):
+    """PyYAML (YAML 1.1) leaves 1.373e-4 (no dot) a string; the file means the number."""
+    try:
+        return float(v) if isinstance(v, str) else v
+    except ValueError:
+        return v  # a word (muscle.hill_activation)
+
+
+def _fields(cfg):
+    return {s: dataclasses.asdict(getattr(cfg, s)) for s in SECTIONS}
+
+
+def test_table2_written_and_loaded_again_is_the_same_config(tmp_path):
+    cfg = load_config()
+    path = write_config(cfg, tmp_path / "sub" / "p.yaml", header="a header\n\nof two lines")
+    again = load_config(path)
+    assert _fields(again) == _fields(cfg) and again.source == str(path)
+    # every value of the file as PyYAML reads it, bit for bit, in the written file
+    raw = yaml.safe_load(default_config_path().read_text())
+    text = path.read_text()
+    written = yaml.safe_load(text)
+    for sec in ("muscle", "hatze", "rig", "instruments"):
+        for key, v in raw[sec].items():
+            assert written[sec][key] == _number(v), f"{sec}.{key}"
+    assert text.startswith("# a header\n#\n# of two lines\n")
+    assert [p.name for p in path.parent.iterdir()] == ["p.yaml"]  # no temporary left behind
+
+
+def test_a_drawn_truth_round_trips_and_differs_from_table2_within_the_stated_ranges(tmp_path):
+    told = load_config()
+    truth = story_truth(None, seed=3)
+    cfg = truth.spec.config
+    again = load_config(write_config(cfg, tmp_path / "truth.yaml"))
+    assert _fields(again) == _fields(cfg)
+    raw = yaml.safe_load(default_config_path().read_text())["muscle"]
+    for name in TUNED:
+        r = getattr(again.muscle, name) / raw[name]
+        assert r != 1.0 and 0.9 <= r <= 1.1, name
+    assert 0.99 <= again.muscle.l_SEE0_m / raw["l_SEE0_m"] <= 1.01 != again.muscle.l_SEE0_m / raw["l_SEE0_m"]
+    assert 0.98 <= again.muscle.l_CE_opt_m / raw["l_CE_opt_m"] <= 1.02
+    assert (again.muscle.D_SE, again.muscle.R_SE) == (0.3, 0.01)  # Table 2's damping magnitude
+    # what is not drawn stays the file's: rig, instruments, the untuned muscle constants
+    assert again.rig == told.rig and again.instruments == told.instruments
+    assert again.muscle.dF_SEE0_N == raw["dF_SEE0_N"] and again.muscle.F_EPS == _number(raw["F_EPS"])
+    # seeded: the same seed draws the same truth, another seed another one
+    assert story_truth(None, seed=3).base_factors == truth.base_factors
+    assert story_truth(None, seed=4).base_factors != truth.base_factors
+
+
+def test_write_truth_names_both_files_and_a_bad_value_is_refused_on_load(tmp_path):
+    truth = story_truth(None, seed=0)
+    path = write_truth(truth, tmp_path / "truth", told="the/lab/file.yaml", seed=0)
+    doc = json.loads((tmp_path / "truth" / "truth.json").read_text())
+    assert doc["mechanism"] == "serial_damping_force_dependent" and doc["seed"] == 0
+    assert doc["parameter_file"] == str(path) and doc["parameter_file_told_to_the_lab"] == "the/lab/file.yaml"
+    assert doc["base_factors"]["F_max_N"] == pytest.approx(load_config(path).muscle.F_max_N / 30.0, rel=1e-12)
+    # the written file is validated on load like any other
+    bad = path.read_text().replace("F_max_N: ", "F_max_N: -", 1)
+    (tmp_path / "bad.yaml").write_text(bad)
+    with pytest.raises(ConfigError, match="bad.yaml.*muscle.F_max_N"):
+        load_config(tmp_path / "bad.yaml")
+
+
+def test_verdict_counts_the_simpler_form_as_the_truth_and_nothing_else():
+    truth = story_truth(None, seed=0)
+    assert verdict(truth, "serial_damping_force_dependent") == "truth"
+    assert verdict(truth, "serial_damping_constant") == "truth"  # R_SE indistinguishable from 1
+    assert verdict(truth, "unexplained") == "unexplained"
+    assert verdict(truth, "none") == verdict(truth, "parallel_damping") == "wrong"
+
+
+def test_write_config_leaves_no_half_file_when_writing_fails(tmp_path, monkeypatch):
+    target = tmp_path / "p.yaml"
+
+    def boom(fd):
+        raise OSError("disk full")
+    monkeypatch.setattr(os, "fsync", boom)
+    with pytest.raises(OSError, match="disk full"):
+        write_config(load_config(), target)
+    assert list(tmp_path.iterdir()) == []
