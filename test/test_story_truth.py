@@ -1,9 +1,12 @@
-"""The parameter-file writer (``model.write_config``) and the main job's hidden truth.
+"""The parameter-file writer (``model.write_config``) and the main job's hidden truth
+(``hill_rig_ros.story``: the rig simulates it, through ROS and offline alike).
 
 References: config/table2.yaml read with PyYAML directly (not through the package), the
 loader itself as the independent reader of what the writer wrote (write -> load_config ->
 every field equal), and the truth's draw ranges stated in issue 8 (13 tuned parameters
-+-10 %, l_SEE,0 +-1 %, l_CE,opt +-2 %) and Table 2's D_SE = 0.3, R_SE = 0.01.
++-10 %, l_SEE,0 +-1 %, l_CE,opt +-2 %) and Table 2's D_SE = 0.3, R_SE = 0.01; the rig's
+own contract that the same seed gives byte-identical trials offline and through ROS, and
+a run with table2.yaml as the second method that the truth changes the data.
 """
 import dataclasses
 import json
@@ -13,7 +16,8 @@ import pytest
 import yaml
 
 from hill_rig_ros.model import ConfigError, default_config_path, load_config, write_config
-from hill_rig_ros.story import story_truth, verdict, write_truth
+from hill_rig_ros.io.recording import read_dataset
+from hill_rig_ros.story import _acquire, story_truth, verdict, write_truth
 
 TUNED = ("F_max_N", "A_rel0", "B_rel0_per_s", "dW_des", "nu_CE_des", "dW_asc", "nu_CE_asc",
          "L_PEE0", "nu_PEE", "F_PEE", "dU_SEE_nll", "dU_SEE_l", "tau_q_s")
@@ -100,3 +104,20 @@ def test_write_config_leaves_no_half_file_when_writing_fails(tmp_path, monkeypat
     with pytest.raises(OSError, match="disk full"):
         write_config(load_config(), target)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_rig_simulates_the_truth_file_through_ros_and_offline_alike(tmp_path):
+    pytest.importorskip("rclpy")
+    truth = write_truth(story_truth(None, seed=5), tmp_path / "truth", told="table2.yaml", seed=5).resolve()
+    for how, use_ros in (("ros", True), ("offline", False)):
+        _acquire(tmp_path / how, str(truth), 5, "tiny", use_ros)
+    _acquire(tmp_path / "table2", str(default_config_path()), 5, "tiny", False)
+    ros, off, t2 = (read_dataset(tmp_path / d, include_simulation=True) for d in ("ros", "offline", "table2"))
+    assert [t.name for t in ros] == [t.name for t in off] == [t.name for t in t2] and len(ros) == 3
+    for a, b, c in zip(ros, off, t2):
+        for ext in (".csv", ".json"):
+            assert (tmp_path / "ros" / (a.name + ext)).read_bytes() == (tmp_path / "offline" / (b.name + ext)).read_bytes()
+        assert a.simulation["parameter_file"] == str(truth)
+        assert a.simulation["variant"] == c.simulation["variant"] == "serial_damping_force_dependent"
+        # same noise seed, other muscle: the recorded samples differ
+        assert (tmp_path / "offline" / (b.name + ".csv")).read_bytes() != (tmp_path / "table2" / (c.name + ".csv")).read_bytes()
