@@ -78,8 +78,10 @@ def confusion(seeds, effort, workdir, only=None):
             times.append(wall)
             rows.append((cls, named))
             ef = res["explained_fraction"]
+            g = res["goodness_of_fit"]["best_candidate"]
+            chi = " ".join(f"{ch} {c['chi2_per_residual']:.3g}/{c['bound']:.3g}" for ch, c in g.items())
             print(f"  {cls:31s} seed {s} ({truth.out_of_library or ''}) -> {named:31s} best {res['best_candidate']:31s} "
-                  f"ef {'n/a' if ef is None else f'{ef:.2f}'} ({wall:.0f} s)", flush=True)
+                  f"ef {'n/a' if ef is None else f'{ef:.2f}'} chi2/N {chi} ({wall:.0f} s)", flush=True)
     print("\nconfusion matrix (rows: hidden class, columns: verdict; counts)")
     named_all = sorted({n for r in M.values() for n in r}, key=lambda n: (classes + [n]).index(n))
     short = {n: n.replace("serial_damping_", "sd_").replace("_dependent", "_dep").replace("activation_length", "act_len")[:13]

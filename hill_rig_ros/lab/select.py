@@ -175,8 +175,9 @@ def _base_part(spec: ModelSpec, mech) -> ModelSpec:
 def refine(predictor: Predictor, cand: Candidate, base_free: Sequence[ParameterSpec], max_nfev: int = 25,
            progress: Callable[[str], None] | None = None, fresh_start: ModelSpec | None = None) -> FitResult:
     """Stage 2: all free base parameters plus the mechanism's own, warm started from the
-    screen, and - for a mechanism, given ``fresh_start`` (the base fit's own start) - also
-    from ``fresh_start`` with the screened mechanism values: the lower cost wins. The
+    screen, and - for a mechanism, given ``fresh_start`` (the base fit's own start), where
+    the first fit is not within noise - also from ``fresh_start`` with the screened
+    mechanism values: the lower cost wins. The
     screen's base parameters were fitted without the mechanism and compensate for it; from
     there the fit needed more evaluations than from the parameter file (measured, parallel
     damping under nuisances: chi^2/N 1.6 after 100 evaluations vs 1.02 after 49)."""
@@ -192,7 +193,9 @@ def refine(predictor: Predictor, cand: Candidate, base_free: Sequence[ParameterS
     nui = cand.best_fit.problem.nuisance
     prob = FitProblem(predictor, start, free, progress=progress, label=f"refine {cand.name}", nuisance=nui)
     best = fit(prob, max_nfev=max_nfev)
-    if fresh_start is not None and cand.name != NONE:
+    # the second start only where the first one does not fit within noise (it costs a refit)
+    if fresh_start is not None and cand.name != NONE and \
+            not all(c.within_noise for c in best.goodness().values()):
         mech = MECHANISMS[cand.name]
         own = {p.spec.path: cand.best_fit.values[p.spec.name] for p in mech.parameters
                if p.spec.name in cand.best_fit.values}
