@@ -44,10 +44,10 @@ UNEXPLAINED = "unexplained"
 
 #: Defaults: the paper protocol in ~2 minutes on 2 cores.
 THOROUGH = dict(base_nfev=80, screen_nfev=12, refine_nfev=60, top=3, n_draws=4, loo_iter=2, screen_starts=2,
-                polish_nfev=40)
+                polish_nfev=100)
 #: Reduced effort for tests and quick looks.
 FAST = dict(base_nfev=60, screen_nfev=8, refine_nfev=50, top=2, n_draws=2, loo_iter=1, screen_starts=2,
-            polish_nfev=30)
+            polish_nfev=80)
 
 
 def write_json_atomic(path: str | Path, doc: dict) -> Path:
