@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from hill_rig_ros.lab.noise import channel_fit, effective_n, fit_bound, lag1_autocorrelation, white_noise_sd
+from hill_rig_ros.lab.noise import (channel_fit, channel_noise, effective_n, fit_bound, lag1_autocorrelation,
+                                    rest_noise_variance, white_noise_sd)
 
 
 def _signal(n=2000, fs=1000.0):
@@ -72,3 +73,51 @@ def test_channel_fit_accepts_noise_and_rejects_structure():
 def test_fit_bound_is_statistical_for_few_residuals_and_the_tolerance_otherwise():
     assert fit_bound(1e6, 0.5) == pytest.approx(1.5)
     assert fit_bound(8.0, 0.5) == pytest.approx(1.0 + 4.0 * math.sqrt(2.0 / 8.0))
+
+
+def _ar1(rng, n, sd, phi):
+    e = np.empty(n)
+    e[0] = rng.standard_normal() * sd
+    w = rng.standard_normal(n) * sd * math.sqrt(1.0 - phi ** 2)
+    for k in range(1, n):
+        e[k] = phi * e[k - 1] + w[k]
+    return e
+
+
+class _Obs:
+    """An observation as channel_noise reads it: a rest segment, then a rising signal."""
+    channel = "force"
+
+    def __init__(self, x, n_rest):
+        self.measured = x
+        self.rest_index = np.arange(n_rest)
+        self.residual_index = np.arange(x.size)
+
+
+def test_coloured_noise_and_hum_are_seen_at_rest_where_4th_differences_miss_them():
+    rng = np.random.default_rng(11)
+    t = np.arange(1000) * 1e-3
+    signal = np.where(t > 0.1, 20.0 * (1.0 - np.exp(-(t - 0.1) / 0.05)), 0.0)
+    # AR(1) noise of known marginal SD (phi 0.9) over white noise: SD sqrt(15^2 + 5^2) mN
+    red = [signal + _ar1(rng, t.size, 0.015, 0.9) + 0.005 * rng.standard_normal(t.size) for _ in range(6)]
+    true_sd = math.hypot(0.015, 0.005)
+    assert white_noise_sd(red[0]) < 0.6 * true_sd          # the 4th differences see the white part only
+    est = channel_noise([_Obs(x, 98) for x in red])["force"].sd
+    assert est == pytest.approx(true_sd, rel=0.15)
+    # mains hum of amplitude A has SD A / sqrt(2)
+    hum = [signal + 0.02 * np.sin(2 * np.pi * 50 * t + p) + 0.005 * rng.standard_normal(t.size)
+           for p in rng.uniform(0, 2 * np.pi, 6)]
+    est = channel_noise([_Obs(x, 98) for x in hum])["force"].sd
+    assert est == pytest.approx(math.hypot(0.02 / math.sqrt(2), 0.005), rel=0.15)
+    # white noise: both estimates agree, the rest does not inflate it
+    white = [signal + 0.01 * rng.standard_normal(t.size) for _ in range(6)]
+    assert channel_noise([_Obs(x, 98) for x in white])["force"].sd == pytest.approx(0.01, rel=0.1)
+
+
+def test_rest_noise_variance_corrects_for_what_the_mean_absorbs():
+    rng = np.random.default_rng(12)
+    v = [rest_noise_variance(_ar1(rng, 60, 1.0, 0.8)) for _ in range(400)]
+    # about the segment's own mean, 60 samples of AR(1) 0.8 keep ~85 % of the variance;
+    # corrected, the mean over draws is the true variance
+    assert float(np.mean(v)) == pytest.approx(1.0, rel=0.1)
+    assert math.isnan(rest_noise_variance(np.zeros(10)))

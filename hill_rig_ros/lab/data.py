@@ -208,6 +208,14 @@ class LabTrial:
         return self.release_s if self.mode is Mode.QUICK_RELEASE else self.stim_on_s
 
     @property
+    def rest_index(self) -> np.ndarray:
+        """Samples at which the measured signal is at rest whatever the model: before the
+        stimulation (isometric force, concentric position) or before the release (quick
+        release position; the load is held), minus 2 samples of margin."""
+        k = int(math.floor(self.motion_start_s * self.sample_rate_hz)) - 2
+        return np.arange(max(k, 0))
+
+    @property
     def sim_duration_s(self) -> float:
         """Record length the model must simulate to cover the window (s)."""
         return self.condition.duration_s
@@ -287,10 +295,10 @@ def load_dataset(directory: str | Path, windows: Windows | None = None,
     """Read a dataset directory into LabTrials (no simulation block, no true states).
 
     Noise SDs: each channel's SD is estimated from the data themselves
-    (``noise.channel_noise``: white-noise SD from 4th differences, pooled over the
-    channel's trials), with the instrument metadata's SD (quantisation r/sqrt(12);
-    transducer noise (+) ADC step/sqrt(12)) as a floor. ``noise_from_data=False`` uses
-    the metadata alone.
+    (``noise.channel_noise``: the larger of the white-noise SD from 4th differences and
+    the SD of the samples at rest, each pooled over the channel's trials), with the
+    instrument metadata's SD (quantisation r/sqrt(12); transducer noise (+) ADC
+    step/sqrt(12)) as a floor. ``noise_from_data=False`` uses the metadata alone.
     """
     from .noise import channel_noise
     windows = windows or Windows()

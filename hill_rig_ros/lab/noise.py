@@ -16,6 +16,18 @@ slowly moving signal is not white (the reading stays at one count for many sampl
 the metadata's SD (encoder step / sqrt(12), transducer noise (+) ADC step / sqrt(12)) is
 the floor: the SD used is max(floor, estimate).
 
+The 4th differences see only the white part of the noise: coloured noise (drift,
+vibration, an AR(1) amplifier) and mains hum (50 Hz passes a 4th difference at 1 kHz
+with gain 0.0096) are nearly invisible to them, and a fit would then be judged against
+too small an SD (measured on null data with AR(1) force noise, phi 0.9, SD 15 mN:
+chi^2/N 1.75 > 1.5, "unexplained"). So each channel has a second estimate from the
+samples *at rest* (``LabTrial.rest_index``: before the stimulation, or before a quick
+release), where the true signal is constant whatever the model: their SD about the
+trial's mean, corrected for the variance the mean absorbs under AR(1) correlation
+(factor 1 - (1 + rho) / ((1 - rho) n), at least 0.5), pooled over the channel's trials
+as a sample-weighted variance (only segments of >= 30 samples). The estimate used is
+the larger of the two; where nothing is at rest long enough it is the white one.
+
 Autocorrelation and effective sample size of a residual vector r (one trial, in channel
 units): lag-1 autocorrelation rho = sum r_k r_(k+1) / sum r_k^2 and, for an AR(1)
 process, N_eff = N (1 - rho) / (1 + rho) (clipped to [1, N]). Where the model is right
@@ -31,7 +43,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["NoiseEstimate", "white_noise_sd", "channel_noise", "lag1_autocorrelation", "effective_n",
+__all__ = ["NoiseEstimate", "white_noise_sd", "rest_noise_variance", "channel_noise", "lag1_autocorrelation", "effective_n",
            "ChannelFit", "channel_fit"]
 
 _C4 = math.sqrt(70.0)
@@ -61,10 +73,32 @@ def white_noise_sd(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(d[keep] ** 2)) / _C4)
 
 
+#: fewest samples at rest that make a rest-noise estimate
+MIN_REST_SAMPLES = 30
+
+
+def rest_noise_variance(x: np.ndarray) -> float:
+    """Noise variance from a segment whose true signal is constant: variance about its
+    mean, divided by 1 - (1 + rho) / ((1 - rho) n) (>= 0.5; rho the lag-1
+    autocorrelation, in [0, 0.99]) for what the mean absorbs of correlated noise."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    n = x.size
+    if n < MIN_REST_SAMPLES:
+        return float("nan")
+    d = x - x.mean()
+    rho = min(max(lag1_autocorrelation(d), 0.0), 0.99)
+    keep = max(1.0 - (1.0 + rho) / ((1.0 - rho) * n), 0.5)
+    return float(d @ d) / (n - 1) / keep
+
+
 def channel_noise(observations: Sequence) -> dict[str, NoiseEstimate]:
-    """Per channel: the noise SD pooled over its observations (each estimated on its
-    residual window), sample-count-weighted median of the per-trial estimates."""
+    """Per channel: the larger of (a) the white-noise SD (each observation's residual
+    window; sample-count-weighted median of the per-trial estimates) and (b) the rest
+    SD (observations with a ``rest_index`` of >= MIN_REST_SAMPLES samples; pooled
+    variance weighted by samples): module docstring."""
     parts: dict[str, list[tuple[float, int]]] = {}
+    rest: dict[str, list[tuple[float, int]]] = {}
     for o in observations:
         idx = o.residual_index
         if idx.size < 9:
@@ -73,6 +107,11 @@ def channel_noise(observations: Sequence) -> dict[str, NoiseEstimate]:
         sd = white_noise_sd(sig)
         if math.isfinite(sd):
             parts.setdefault(o.channel, []).append((sd, int(sig.size)))
+        ri = getattr(o, "rest_index", None)
+        if ri is not None and ri.size >= MIN_REST_SAMPLES:
+            v = rest_noise_variance(o.measured[ri])
+            if math.isfinite(v):
+                rest.setdefault(o.channel, []).append((v, int(ri.size)))
     out = {}
     for ch, p in parts.items():
         sds = np.array([a for a, _ in p])
@@ -80,7 +119,12 @@ def channel_noise(observations: Sequence) -> dict[str, NoiseEstimate]:
         order = np.argsort(sds)
         cw = np.cumsum(w[order])
         med = float(sds[order][np.searchsorted(cw, 0.5 * cw[-1])])
-        out[ch] = NoiseEstimate(ch, med, int(w.sum()))
+        n = int(w.sum())
+        if ch in rest:
+            v = np.array([a for a, _ in rest[ch]])
+            wr = np.array([b for _, b in rest[ch]], float)
+            med = max(med, math.sqrt(float(v @ wr) / float(wr.sum())))
+        out[ch] = NoiseEstimate(ch, med, n)
     return out
 
 
