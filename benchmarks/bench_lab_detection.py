@@ -12,6 +12,7 @@ config/table2.yaml) and records the verdict.
 
     python3 benchmarks/bench_lab_detection.py confusion --seeds 5   # every class, 5 draws each
     python3 benchmarks/bench_lab_detection.py null --seeds 20       # false alarms on null data
+    python3 benchmarks/bench_lab_detection.py null --coloured       # ... with AR(1) force noise and mains hum
     python3 benchmarks/bench_lab_detection.py sweep --seeds 3       # detection limits under nuisances
     python3 benchmarks/bench_lab_detection.py all
 
@@ -44,10 +45,17 @@ UNEXPLAINED = "unexplained"
 FRACTIONS = (0.1, 0.3, 1.0)
 
 
-def one(workdir, seed, mechanism=None, magnitude=None, out_of_library=None, effort="fast", protocol="reduced"):
+def one(workdir, seed, mechanism=None, magnitude=None, out_of_library=None, effort="fast", protocol="reduced",
+        coloured=False):
     rng = np.random.default_rng(70_000 + seed)
     truth = draw_truth(load_config(), rng, mechanism, magnitude=magnitude, out_of_library=out_of_library)
-    d = os.path.join(workdir, f"{mechanism}_{out_of_library}_{seed}_{abs(hash(str(magnitude))) % 10**8}")
+    if coloured:
+        # force noise no white-noise estimator sees (on top of the draw): AR(1) and mains hum
+        c = np.random.default_rng(90_000 + seed)
+        truth.force_noise_ar1_sd_N = float(c.uniform(0.01, 0.02))
+        truth.force_noise_ar1_phi = float(c.uniform(0.8, 0.95))
+        truth.mains_hum_N = float(c.uniform(0.005, 0.03))
+    d = os.path.join(workdir, f"{mechanism}_{out_of_library}_{seed}_{coloured}_{abs(hash(str(magnitude))) % 10**8}")
     write_truth_dataset(d, truth, protocol, seed=seed, overwrite=True)
     t0 = time.perf_counter()
     res = analyze(d, effort=effort)
@@ -101,14 +109,19 @@ def confusion(seeds, effort, workdir, only=None):
     print(f"analysis wall time median {np.median(times):.0f} s, max {np.max(times):.0f} s")
 
 
-def null(seeds, effort, workdir):
+def null(seeds, effort, workdir, coloured=False):
     named = []
     for s in range(seeds):
-        _, res, wall = one(workdir, 100 + s, effort=effort)
+        truth, res, wall = one(workdir, 100 + s, effort=effort, coloured=coloured)
         named.append(res["cause"])
-        print(f"  null seed {100 + s}: {res['cause']} (best {res['best_candidate']}, {wall:.0f} s)", flush=True)
+        extra = (f", AR(1) {truth.force_noise_ar1_sd_N * 1e3:.0f} mN phi {truth.force_noise_ar1_phi:.2f}, "
+                 f"hum {truth.mains_hum_N * 1e3:.0f} mN") if coloured else ""
+        chi = " ".join(f"{ch} {c['chi2_per_residual']:.3g}" for ch, c in res["goodness_of_fit"]["base"].items())
+        print(f"  null seed {100 + s}{extra}: {res['cause']} (best {res['best_candidate']}, base chi2/N {chi}, "
+              f"{wall:.0f} s)", flush=True)
     fa = sum(n != NONE for n in named)
-    print(f"false alarms on null data: {fa}/{seeds} = {100 * fa / seeds:.0f} % (target <= 5 %)")
+    print(f"false alarms on null data{' with coloured force noise and hum' if coloured else ''}: "
+          f"{fa}/{seeds} = {100 * fa / seeds:.0f} % (target <= 5 %)")
 
 
 def sweep(seeds, effort, workdir):
@@ -137,6 +150,8 @@ def main(argv=None):
     ap.add_argument("what", choices=("confusion", "sweep", "null", "all"))
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--effort", default="fast", choices=("fast", "thorough"))
+    ap.add_argument("--coloured", action="store_true",
+                    help="null: add AR(1) force noise (10-20 mN, phi 0.8-0.95) and 5-30 mN of 50 Hz hum")
     ap.add_argument("--classes", default=None, help="comma-separated subset of the confusion classes "
                                                     "(to split a run over processes)")
     a = ap.parse_args(argv)
@@ -146,7 +161,7 @@ def main(argv=None):
         if a.what in ("confusion", "all"):
             confusion(a.seeds or 5, a.effort, wd, a.classes.split(",") if a.classes else None)
         if a.what in ("null", "all"):
-            null(a.seeds or 20, a.effort, wd)
+            null(a.seeds or 20, a.effort, wd, coloured=a.coloured)
         if a.what in ("sweep", "all"):
             sweep(a.seeds or 3, a.effort, wd)
         print(f"total {time.perf_counter() - t0:.0f} s")

@@ -80,6 +80,12 @@ class Truth:
     force_noise_sd_N: float = 0.0
     fatigue_fraction: float = 0.0
     fatigue_tau_s: float = 1.0
+    # noise no white-noise estimator sees (set by hand; draw_truth leaves them 0): AR(1)
+    # force noise (marginal SD, lag-1 coefficient) and mains hum (amplitude, frequency)
+    force_noise_ar1_sd_N: float = 0.0
+    force_noise_ar1_phi: float = 0.0
+    mains_hum_N: float = 0.0
+    mains_hz: float = 50.0
 
     @property
     def expected_cause(self) -> str:
@@ -175,6 +181,9 @@ def write_truth_dataset(out_dir: str | Path, truth: Truth, protocol: str | Path 
         jitter[0] = 0.0     # the encoder is zeroed on the resting load at the trial start
         seen.height_m = res.height_m + jitter
         seen.f_mtc_N = res.f_mtc_N + offset + truth.force_noise_sd_N * rng.standard_normal(res.f_mtc_N.size)
+        if truth.force_noise_ar1_sd_N > 0 or truth.mains_hum_N > 0:
+            # a stream of its own: truths without these draw exactly what they drew before
+            seen.f_mtc_N = seen.f_mtc_N + _coloured_force_noise(truth, res.f_mtc_N.size, np.random.default_rng([seed, i, 7]))
         trial_seed = int(ss.generate_state(1)[0])
         readings = instrument_readings(seen, config.instruments, seed=trial_seed)
         cond = (f"{pt.load_kg * 1e3:.0f}g" if pt.mode is not Mode.ISOMETRIC else f"{pt.length_m / l_m0:.2f}lm0")
@@ -196,6 +205,21 @@ def write_truth_dataset(out_dir: str | Path, truth: Truth, protocol: str | Path 
                 "trials": names}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return manifest
+
+
+def _coloured_force_noise(truth: Truth, n: int, rng: np.random.Generator) -> np.ndarray:
+    """AR(1) noise of marginal SD ``force_noise_ar1_sd_N`` plus mains hum (random phase)."""
+    out = np.zeros(n)
+    if truth.force_noise_ar1_sd_N > 0:
+        phi, sd = truth.force_noise_ar1_phi, truth.force_noise_ar1_sd_N
+        w = rng.standard_normal(n) * sd * math.sqrt(1.0 - phi * phi)
+        out[0] = rng.standard_normal() * sd
+        for k in range(1, n):
+            out[k] = phi * out[k - 1] + w[k]
+    if truth.mains_hum_N > 0:
+        t = np.arange(n) * 1e-3
+        out += truth.mains_hum_N * np.sin(2.0 * math.pi * truth.mains_hz * t + rng.uniform(0.0, 2.0 * math.pi))
+    return out
 
 
 def _jsonable(x):
