@@ -32,7 +32,7 @@ from .data import LabTrial, Windows, load_dataset
 from .identify import FitProblem, FitResult, NuisanceOptions, fit, free_specs
 from .mechanisms import BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, base_spec, mechanism_names, set_values
 from .progress import Progress
-from .select import Candidate, LooResult, judge, loo_refit, rank, refine
+from .select import Candidate, LooResult, extend, judge, loo_refit, rank, refine
 from .simulate import Predictor
 
 __all__ = ["analyze", "RESULT_FORMAT", "FAST", "THOROUGH", "UNEXPLAINED", "write_json_atomic"]
@@ -44,10 +44,10 @@ UNEXPLAINED = "unexplained"
 
 #: Defaults: the paper protocol in ~2 minutes on 2 cores.
 THOROUGH = dict(base_nfev=80, screen_nfev=12, refine_nfev=60, top=3, n_draws=4, loo_iter=2, screen_starts=2,
-                polish_nfev=100)
+                polish_nfev=100, extend_top=2)
 #: Reduced effort for tests and quick looks.
 FAST = dict(base_nfev=60, screen_nfev=8, refine_nfev=50, top=2, n_draws=2, loo_iter=1, screen_starts=2,
-            polish_nfev=80)
+            polish_nfev=80, extend_top=2)
 
 
 def write_json_atomic(path: str | Path, doc: dict) -> Path:
@@ -380,7 +380,16 @@ def _run(dataset_dir, params, free, windows, opts, workers, prog: Progress, pena
                   screen_starts=opts.get("screen_starts", 1), fresh_start=fit_start)
         vd = judge(rk, tolerance)
         if vd.cause == UNEXPLAINED and opts.get("polish_nfev", 0) > 0:
-            vd = _polish(rk, vd, file_spec, opts, tolerance, prog)
+            rk, vd = _polish(rk, vd, file_spec, opts, tolerance, prog)
+        if vd.cause == UNEXPLAINED and opts.get("extend_top", 0) > 0:
+            # the refined candidates explain nothing: refine the next screened ones too
+            rk, more = extend(pr, rk, base_free, file_spec, n_more=opts["extend_top"],
+                              refine_nfev=opts["refine_nfev"], loo_iter=opts["loo_iter"],
+                              fresh_start=fit_start, progress=prog)
+            if more:
+                vd = judge(rk, tolerance)
+                if vd.cause == UNEXPLAINED and opts.get("polish_nfev", 0) > 0:
+                    rk, vd = _polish(rk, vd, file_spec, opts, tolerance, prog, only=more)
         base_c = rk.candidates[NONE]
         base_final = base_c.fine or base
         cause = vd.cause
@@ -482,14 +491,21 @@ def _run(dataset_dir, params, free, windows, opts, workers, prog: Progress, pena
     return result, internals
 
 
-def _polish(rk, vd, file_spec, opts, tolerance, prog):
-    """Before answering "unexplained", fit ``none`` and the best candidate further from
-    where the refinement stopped (``polish_nfev`` more evaluations; honest folds and
-    verdict again): the answer must not be "unexplained" only because the optimiser's
-    budget ran out (measured: in-library cases at chi^2/N 1.7-2.0 after the fast budget)."""
-    prog.stage("polish", expected_ticks=2 * (opts["polish_nfev"] + 2))
+def _polish(rk, vd, file_spec, opts, tolerance, prog, only=None):
+    """Before answering "unexplained", fit ``none``, the best candidate and the refined
+    mechanism with the lowest in-sample cost further from where the refinement stopped
+    (``polish_nfev`` more evaluations; honest folds, ranking and verdict again; ``only``:
+    just the best of these mechanisms): the answer must not be "unexplained" only because
+    the optimiser's budget ran out (measured: in-library cases at chi^2/N 1.7-2.0 after
+    the fast budget; parallel damping refined to chi^2/N 14 while a held-out score
+    preferred serial damping at zero). Returns the (re-decided) ranking and verdict."""
+    refined = [c for c in rk.candidates.values() if c.stage == "refined" and c.name != NONE and c.fine is not None
+               and (only is None or c.name in only)]
+    in_sample = min(refined, key=lambda c: c.fine.cost_per_sample).name if refined else vd.best_candidate
+    names = (NONE, vd.best_candidate, in_sample) if only is None else (in_sample,)
+    prog.stage("polish", expected_ticks=len(set(names)) * (opts["polish_nfev"] + 2))
     changed = False
-    for name in dict.fromkeys([NONE, vd.best_candidate]):
+    for name in dict.fromkeys(names):
         c = rk.candidates.get(name)
         if c is None or c.fine is None:
             continue
@@ -502,11 +518,13 @@ def _polish(rk, vd, file_spec, opts, tolerance, prog):
             c.score = c.loo.score_over(c.loo.score_groups) + rk.penalty_per_param * c.n_params
             changed = True
     if not changed:
-        return vd
+        return rk, vd
+    from .select import redecide
+    rk = redecide(rk)
     out = judge(rk, tolerance)
-    out.notes.insert(0, f"none and {vd.best_candidate} were fitted further ({opts['polish_nfev']} more "
+    out.notes.insert(0, f"{' and '.join(dict.fromkeys(names))} were fitted further ({opts['polish_nfev']} more "
                         f"evaluations) before the verdict")
-    return out
+    return rk, out
 
 
 def _noise_summary(trials):

@@ -173,11 +173,13 @@ def _base_part(spec: ModelSpec, mech) -> ModelSpec:
 
 
 def refine(predictor: Predictor, cand: Candidate, base_free: Sequence[ParameterSpec], max_nfev: int = 25,
-           progress: Callable[[str], None] | None = None, fresh_start: ModelSpec | None = None) -> FitResult:
+           progress: Callable[[str], None] | None = None, fresh_start: ModelSpec | None = None,
+           fresh_values: str = "screen", only_fresh: bool = False) -> FitResult | None:
     """Stage 2: all free base parameters plus the mechanism's own, warm started from the
     screen, and - for a mechanism, given ``fresh_start`` (the base fit's own start), where
     the first fit is not within noise - also from ``fresh_start`` with the screened
-    mechanism values: the lower cost wins. The
+    mechanism values (``fresh_values="all"``: or the mechanism's starting values, whichever
+    starts with the lower cost): the lower cost wins. ``only_fresh``: the fresh start alone. The
     screen's base parameters were fitted without the mechanism and compensate for it; from
     there the fit needed more evaluations than from the parameter file (measured, parallel
     damping under nuisances: chi^2/N 1.6 after 100 evaluations vs 1.02 after 49)."""
@@ -192,19 +194,31 @@ def refine(predictor: Predictor, cand: Candidate, base_free: Sequence[ParameterS
             raise ValueError(f"refine {cand.name}: {p.name} = {v!r} outside [{p.lower}, {p.upper}]")
     nui = cand.best_fit.problem.nuisance
     prob = FitProblem(predictor, start, free, progress=progress, label=f"refine {cand.name}", nuisance=nui)
-    best = fit(prob, max_nfev=max_nfev)
+    best = None if only_fresh else fit(prob, max_nfev=max_nfev)
     # the second start only where the first one does not fit within noise (it costs a refit)
     if fresh_start is not None and cand.name != NONE and \
-            not all(c.within_noise for c in best.goodness().values()):
+            (best is None or not all(c.within_noise for c in best.goodness().values())):
         mech = MECHANISMS[cand.name]
-        own = {p.spec.path: cand.best_fit.values[p.spec.name] for p in mech.parameters
-               if p.spec.name in cand.best_fit.values}
-        fresh = set_values(mech.apply(fresh_start, {p.spec.name: get_value(start, p.spec.path)
-                                                    for p in mech.parameters}), own)
-        prob2 = FitProblem(predictor, fresh, free, progress=progress, label=f"refine {cand.name} (fresh start)",
-                           nuisance=nui)
+        # the mechanism's values: the screened ones or one of its starting values, whichever
+        # fits best at the fresh start (a screen bent by the base fit may sit far off:
+        # measured, parallel damping screened at 60 N s/m for a 5.6 N s/m truth)
+        combos = [tuple(get_value(start, p.spec.path) for p in mech.parameters)]
+        if fresh_values == "all":
+            combos += list(itertools.product(*[p.start for p in mech.parameters]))
+        best_start = None
+        for combo in combos:
+            s = mech.apply(fresh_start, dict(zip(mech.parameter_names, combo)))
+            prob2 = FitProblem(predictor, s, free, progress=progress, label=f"refine {cand.name} (fresh start)",
+                               nuisance=nui)
+            try:
+                r = prob2.residual(prob2.start_z())
+            except ValueError:      # a starting value outside the lab's bounds
+                continue
+            if best_start is None or float(r @ r) < best_start[0]:
+                best_start = (float(r @ r), prob2)
+        prob2 = best_start[1]
         other = fit(prob2, max_nfev=max_nfev)
-        if other.cost_per_sample < best.cost_per_sample:
+        if best is None or other.cost_per_sample < best.cost_per_sample:
             best = other
     return best
 
@@ -523,6 +537,69 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
     for c in cands.values():
         c.loo.score_groups = [g for g in c.loo.by_group if g not in skip]
         c.score = c.loo.score_over(c.loo.score_groups) + pen * c.n_params
+    return _decide(cands, chosen, pen, notes)
+
+
+def extend(predictor: Predictor, rk: Ranking, base_free: Sequence[ParameterSpec], file_spec: ModelSpec | None,
+           n_more: int = 2, refine_nfev: int = 25, loo_iter: int = 2, fresh_start: ModelSpec | None = None,
+           progress=None) -> tuple[Ranking, list[str]]:
+    """Refine the ``n_more`` best-screened mechanisms that were not refined (screen order),
+    score them like the others and decide again; returns the new ranking and their names.
+    For a verdict that would otherwise be "unexplained": the screen's order is a quick
+    in-sample look, and two variants of one mechanism can take every refinement slot
+    (measured: external damping screened third behind both serial dampings, never
+    refined, answer "unexplained")."""
+    cands = rk.candidates
+    todo = sorted((c for c in cands.values() if c.name != NONE and c.stage != "refined" and c.screen is not None),
+                  key=lambda c: c.screen.cost_per_sample)[:n_more]
+    # refined mechanisms that are not within noise: once more from the file's start with the
+    # mechanism's own starting values (measured: parallel damping refined to chi^2/N 14 from
+    # a screen at 60 N s/m, 1.1 from its starting value 10 N s/m)
+    again = [c for c in cands.values() if c.name != NONE and c.stage == "refined" and fresh_start is not None
+             and not all(g.within_noise for g in c.fine.goodness().values())]
+    if not todo and not again:
+        return rk, []
+    if progress is not None:
+        progress.stage("refine more", expected_ticks=(2 * len(todo) + len(again)) * (refine_nfev + 2)
+                       + (len(todo) + len(again)) * (loo_iter + 1))
+    skip = set(cands[NONE].loo.unpredictable)
+
+    def score(c):
+        c.loo = loo_refit(c.fine, file_spec, n_iter=loo_iter, progress=progress)
+        c.loo.score_groups = [g for g in c.loo.by_group if g not in skip]
+        c.score = c.loo.score_over(c.loo.score_groups) + rk.penalty_per_param * c.n_params
+
+    restarted = []
+    for c in again:
+        fr = refine(predictor, Candidate(c.name, c.n_params, screen=c.screen), base_free, max_nfev=refine_nfev,
+                    progress=progress, fresh_start=fresh_start, fresh_values="all", only_fresh=True)
+        if fr.cost_per_sample < c.fine.cost_per_sample:
+            c.fine = fr
+            score(c)
+            restarted.append(c.name)
+    for c in todo:
+        c.fine = refine(predictor, c, base_free, max_nfev=refine_nfev, progress=progress, fresh_start=fresh_start,
+                        fresh_values="all")
+        c.stage = "refined"
+        score(c)
+    chosen = [k for k, c in cands.items() if c.stage == "refined"]
+    names = [c.name for c in todo] + restarted
+    notes = list(rk.notes)
+    if todo:
+        notes.append(f"also refined (the first refinements explained nothing): {', '.join(c.name for c in todo)}")
+    if restarted:
+        notes.append(f"refined again from the parameter file (better fit): {', '.join(restarted)}")
+    return _decide(cands, chosen, rk.penalty_per_param, notes), names
+
+
+def redecide(rk: Ranking) -> Ranking:
+    """The ranking decided again from its candidates' current scores (after more fitting)."""
+    chosen = [k for k, c in rk.candidates.items() if c.stage == "refined"]
+    return _decide(rk.candidates, chosen, rk.penalty_per_param, list(rk.notes))
+
+
+def _decide(cands: dict[str, Candidate], chosen: Sequence[str], pen: float, notes: list[str]) -> Ranking:
+    """Order the scored candidates (refined first), name the winner and the cause."""
     refined = sorted(chosen, key=lambda k: (cands[k].score, cands[k].n_params))
     rest = sorted((k for k in cands if k not in chosen), key=lambda k: (cands[k].score, cands[k].n_params))
     order = refined + rest
@@ -571,7 +648,7 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
         a, b = cands[winner].loo.by_group, cands[runner].loo.by_group
         common = [g for g in a if g in b]
         frac = float(np.mean([a[g] < b[g] for g in common])) if common else float("nan")
-    return Ranking(cands, order, cause, winner, float(margin), frac, pen, notes)
+    return Ranking(cands, order, cause, winner, float(margin), frac, pen, list(dict.fromkeys(notes)))
 
 
 @dataclass
