@@ -250,11 +250,19 @@ class FitProblem:
                 fm = get_value(s0, "muscle.F_max_N")
                 s1 = set_values(s0, {"muscle.F_max_N": fm * (1.0 + FMAX_STEP)})
                 p0, p1 = self.predictor.predict_many([s0, s1], self.conditions)
-                for i in self.fit_trials:
-                    c = self.predictor.trial_condition[i]
-                    if p0[c].ok and p1[c].ok:
-                        self._sens[i] = (self.raw_residual(i, p1[c]) - self.raw_residual(i, p0[c])) / FMAX_STEP
+                self._sens = self._fmax_sensitivities(p0, p1, self.fit_trials)
         return self._sens
+
+    def _fmax_sensitivities(self, p0: dict[int, Prediction], p1: dict[int, Prediction],
+                            trials) -> dict[int, np.ndarray]:
+        """Per trial: d(raw residual)/d(relative F_max) from predictions at F_max and at
+        F_max (1 + FMAX_STEP) (trials whose predictions failed are left out)."""
+        out = {}
+        for i in trials:
+            c = self.predictor.trial_condition[i]
+            if p0[c].ok and p1[c].ok:
+                out[i] = (self.raw_residual(i, p1[c]) - self.raw_residual(i, p0[c])) / FMAX_STEP
+        return out
 
     def profile(self, i: int, e: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
         """Trial residual with its per-trial nuisances profiled out.
@@ -448,12 +456,8 @@ class FitProblem:
         bumped = dataclasses.replace(spec, nuisance=dataclasses.replace(spec.nuisance, fmax_factors=tuple(
             sorted(up.items()))))
         p0, p1 = self.predictor.predict_many([spec, bumped], conds)
-        sens = dict(self.sensitivity)      # a copy: problems that shared the start's keep theirs
-        for i in moved:
-            c = tc[i]
-            if p0[c].ok and p1[c].ok:
-                sens[i] = (self.raw_residual(i, p1[c]) - self.raw_residual(i, p0[c])) / FMAX_STEP
-        self._sens = sens
+        # a copy: problems that shared the start's sensitivities keep theirs
+        self._sens = {**self.sensitivity, **self._fmax_sensitivities(p0, p1, moved)}
 
     # ---- rows of a subset of trials ----------------------------------------------------
     def rows(self, trials: Sequence[int]) -> np.ndarray:

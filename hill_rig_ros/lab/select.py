@@ -535,9 +535,15 @@ def rank(predictor: Predictor, base_fit: FitResult, file_spec: ModelSpec | None,
                      "not determine " + "; ".join(f"{', '.join(v)} ({g})" for g, v in
                                                   sorted(cands[NONE].loo.unpredictable.items())))
     for c in cands.values():
-        c.loo.score_groups = [g for g in c.loo.by_group if g not in skip]
-        c.score = c.loo.score_over(c.loo.score_groups) + pen * c.n_params
+        _score(c, skip, pen)
     return _decide(cands, chosen, pen, notes)
+
+
+def _score(c: Candidate, skip: set[str], pen: float) -> None:
+    """A candidate's score: its held-out cost over the groups not in ``skip`` (those the
+    other groups cannot predict for the base model) plus ``pen`` per parameter."""
+    c.loo.score_groups = [g for g in c.loo.by_group if g not in skip]
+    c.score = c.loo.score_over(c.loo.score_groups) + pen * c.n_params
 
 
 def extend(predictor: Predictor, rk: Ranking, base_free: Sequence[ParameterSpec], file_spec: ModelSpec | None,
@@ -566,8 +572,7 @@ def extend(predictor: Predictor, rk: Ranking, base_free: Sequence[ParameterSpec]
 
     def score(c):
         c.loo = loo_refit(c.fine, file_spec, n_iter=loo_iter, progress=progress)
-        c.loo.score_groups = [g for g in c.loo.by_group if g not in skip]
-        c.score = c.loo.score_over(c.loo.score_groups) + rk.penalty_per_param * c.n_params
+        _score(c, skip, rk.penalty_per_param)
 
     restarted = []
     for c in again:

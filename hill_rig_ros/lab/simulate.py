@@ -89,8 +89,10 @@ def _simulate(spec: ModelSpec, cond: Condition, index: int | None = None) -> Pre
     """One condition (the Predictor's condition ``index``) through the core, with the lab's
     nuisances applied: the extra moving mass is added to the load; the condition's F_max
     factor (``Nuisance.fmax_factors``) scales F_max; the electromechanical delay shifts
-    the prediction of an isometric or concentric trial in time (both start at rest and are
-    driven by the stimulation alone, so a later stimulation is the same response later).
+    the prediction of an isometric or concentric trial in time (right where the trial
+    starts at rest and is driven by the stimulation alone, so that a later stimulation is
+    the same response later; not where the passive force moves a light load before the
+    stimulation: docs/model-lab.md, the false alarms on null data).
     A quick release is not a shifted copy (its release is a mechanical event at the
     recorded time, whatever the delay): it is simulated with the stimulation onset moved
     by the delay's whole milliseconds, and a fractional delay interpolates linearly
