@@ -8,16 +8,28 @@ import pytest
 from hill_rig_ros.lab import data as labdata
 from hill_rig_ros.lab.identify import FitProblem, NuisanceOptions, fit, free_specs
 from hill_rig_ros.lab.mechanisms import DEFAULT_FREE, Nuisance, base_spec, set_values
-from hill_rig_ros.lab.simulate import Predictor, _delayed, _simulate
+from hill_rig_ros.lab.simulate import Predictor, _simulate
 from hill_rig_ros.lab.truth import draw_truth, write_truth_dataset
 from hill_rig_ros.model import load_config
 
 
-def test_delay_shifts_the_prediction_continuously():
-    x = np.r_[np.zeros(10), np.arange(20.0)]
-    y = _delayed(x, 2.5e-3)
-    # x(t - 2.5 ms): the ramp starts 2.5 samples later, linear in between
-    assert y[12] == pytest.approx(0.0) and y[13] == pytest.approx(0.5) and y[20] == pytest.approx(7.5)
+def test_before_the_delayed_stimulation_a_passively_lifted_load_moves_unstimulated():
+    # a light load on a long MTC with a short PEE (L_PEE0 0.91 of the file) rises from t = 0
+    # on the passive force alone; with a 10 ms delay the muscle is not yet stimulated then,
+    # so the first 10 ms are those of a trial that is never stimulated - not a copy of the
+    # stimulated trial shifted by 10 ms (which would hold the load still until 10 ms)
+    from hill_rig_ros.lab.data import Condition
+    cfg = load_config()
+    cfg = cfg.replace_muscle(L_PEE0=0.91 * cfg.muscle.L_PEE0)
+    cond = Condition("concentric", 0.1, 0.062, 0.0, 0.5, 1.0, None, 0.1, None)
+    spec = set_values(base_spec(cfg), {"nuisance.delay_s": 10e-3})
+    delayed = _simulate(spec, cond)
+    never = _simulate(base_spec(cfg), dataclasses.replace(cond, stim_level=0.0))
+    prompt = _simulate(base_spec(cfg), cond)
+    # equal to the integration tolerance (the dense stepper ends a segment where STIM switches)
+    np.testing.assert_allclose(delayed.height_m[:11], never.height_m[:11], rtol=0, atol=1e-9)
+    assert never.height_m[10] > 0.5e-3                      # the passive lift is real: > 0.5 mm
+    assert np.max(np.abs(delayed.height_m[10:90] - prompt.height_m[:80])) > 0.5e-3
 
 
 @pytest.fixture(scope="module")
@@ -114,16 +126,18 @@ def qr_twice(tmp_path_factory):
     return d / "data"
 
 
-def test_a_quick_release_delay_moves_the_stimulation_not_the_record(qr_twice):
-    from hill_rig_ros.model import Mode, simulate_trial
+@pytest.mark.parametrize("mode", ["quick_release", "concentric"])
+def test_the_delay_moves_the_stimulation_not_the_record(qr_twice, mode):
+    from hill_rig_ros.model import simulate_trial
     cfg = load_config()
     trials = labdata.load_dataset(qr_twice)
     t = next(t for t in trials if t.mode == "quick_release")
-    c = t.condition
+    c = t.condition if mode == "quick_release" else dataclasses.replace(
+        t.condition, mode="concentric", release_s=None, load_kg=0.5)
     p3 = _simulate(set_values(base_spec(cfg), {"nuisance.delay_s": 3e-3}), c)
     # the definition: the stimulation reaches the muscle 3 ms later, the release stays put
     plan = dataclasses.replace(c.plan, stim_on_s=c.stim_on_s + 3e-3)
-    ref = simulate_trial(cfg, Mode.QUICK_RELEASE, plan, load_kg=c.load_kg, length_m=c.length_m)
+    ref = simulate_trial(cfg, c.mode, plan, load_kg=c.load_kg, length_m=c.length_m)
     np.testing.assert_array_equal(p3.height_m, ref.height_m)
     # continuous in the delay (the optimiser's finite differences need it)
     p2 = _simulate(set_values(base_spec(cfg), {"nuisance.delay_s": 2e-3}), c)

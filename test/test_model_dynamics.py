@@ -129,6 +129,31 @@ def test_activation_matches_analytic_solution_beta_and_partial_stimulation(cfg):
     assert np.max(np.abs(r.q - qa)) < 1e-6
 
 
+def test_stimulation_between_ticks_has_the_duty_fraction_and_the_exact_integral():
+    # onset 50.4 ms, end 150.7 ms: interval 50 is on for 0.6 of it, interval 150 for 0.7
+    s = TrialPlan(0.0504, 0.1003, None, 0.3, stim_level=0.8).stim_array()
+    assert s[50] == pytest.approx(0.6 * 0.8) and s[150] == pytest.approx(0.7 * 0.8)
+    assert np.all(s[51:150] == 0.8) and np.all(s[:50] == 0.0) and np.all(s[151:] == 0.0)
+    assert s.sum() * H == pytest.approx(0.1003 * 0.8, rel=1e-12)
+    # times on the grid switch at exactly one tick, also where t / 1 ms is not an integer in floating point
+    g = TrialPlan(0.1, 0.2, None, 0.5).stim_array()
+    assert set(np.unique(g)) == {0.0, 1.0} and np.flatnonzero(g)[[0, -1]].tolist() == [100, 299]
+
+
+@pytest.mark.parametrize("frac", [0.25, 0.5, 0.8])
+def test_activation_after_an_onset_between_ticks_matches_the_analytic_solution(cfg, frac):
+    # Eq. 1 is linear in STIM (beta_q = 1), so the duty-fraction input's error is the
+    # response to an input difference of zero integral and first moment f (1 - f) / 2 ms^2:
+    # at most 1/8 ms^2 * (1 / tau_q)^2 = 2e-4 for tau_q = 25 ms; rounding the onset to a
+    # tick would miss by up to 0.5 ms / tau_q = 2e-2
+    t_on = 0.1 + frac * H
+    r = simulate_trial(cfg, Mode.ISOMETRIC, TrialPlan(t_on, 0.2, None, 0.5))
+    qa = q_analytic(r.time_s, t_on, t_on + 0.2, 1.0, 1 / 40, 1.0, 1e-4)
+    assert np.max(np.abs(r.q - qa)) < 2.5e-4
+    rounded = q_analytic(r.time_s, round(t_on / H) * H, round(t_on / H) * H + 0.2, 1.0, 1 / 40, 1.0, 1e-4)
+    assert np.max(np.abs(rounded - qa)) > 4 * np.max(np.abs(r.q - qa))
+
+
 def test_activation_steady_state_is_one_plus_q0(cfg):
     # NOTES.md: with beta_q = 1, Eq. 1 has its fixed point at q = 1 + q0 > 1
     r = simulate_trial(cfg, Mode.ISOMETRIC, TrialPlan(0.0, 0.8, None, 0.8))

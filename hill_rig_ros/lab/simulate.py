@@ -76,50 +76,20 @@ def conditions_of(trials: Sequence[LabTrial]) -> tuple[list[Condition], list[int
     return conds, of_trial
 
 
-def _delayed(x: np.ndarray, delay_s: float, dt_s: float = 1e-3) -> np.ndarray:
-    """x(t - delay) on the same 1 ms grid (linear interpolation; x before t = 0 is x[0],
-    the rest state)."""
-    if delay_s <= 0.0 or x.size < 2:
-        return x
-    k = np.arange(x.size) - delay_s / dt_s
-    return np.interp(k, np.arange(x.size), x)
-
-
 def _simulate(spec: ModelSpec, cond: Condition, index: int | None = None) -> Prediction:
     """One condition (the Predictor's condition ``index``) through the core, with the lab's
     nuisances applied: the extra moving mass is added to the load; the condition's F_max
-    factor (``Nuisance.fmax_factors``) scales F_max; the electromechanical delay shifts
-    the prediction of an isometric or concentric trial in time (right where the trial
-    starts at rest and is driven by the stimulation alone, so that a later stimulation is
-    the same response later; not where the passive force moves a light load before the
-    stimulation: docs/model-lab.md, the false alarms on null data).
-    A quick release is not a shifted copy (its release is a mechanical event at the
-    recorded time, whatever the delay): it is simulated with the stimulation onset moved
-    by the delay's whole milliseconds, and a fractional delay interpolates linearly
-    between the two neighbouring whole-millisecond simulations (exact at whole ms, and
-    continuous for the optimiser's finite differences)."""
-    nui = spec.nuisance
-    d = nui.delay_s
-    if cond.mode == "quick_release" and d > 0.0:
-        k = math.floor(d * 1000.0 + 1e-9)
-        frac = d * 1000.0 - k
-        lo = _simulate_one(spec, dataclasses.replace(cond, stim_on_s=cond.stim_on_s + k * 1e-3), index)
-        if frac < 1e-9 or not lo.ok:
-            return lo
-        hi = _simulate_one(spec, dataclasses.replace(cond, stim_on_s=cond.stim_on_s + (k + 1) * 1e-3), index)
-        if not hi.ok:
-            return hi
-        blend = (lambda a, b: None if a is None or b is None else (1.0 - frac) * a + frac * b)
-        return Prediction(True, lo.time_s, blend(lo.height_m, hi.height_m), blend(lo.force_N, hi.force_N),
-                          blend(lo.lift_off_time_s, hi.lift_off_time_s),
-                          load_velocity_m_per_s=blend(lo.load_velocity_m_per_s, hi.load_velocity_m_per_s))
-    pred = _simulate_one(spec, cond, index)
-    if d > 0.0 and pred.ok and cond.mode != "quick_release":
-        v = pred.load_velocity_m_per_s
-        pred = Prediction(True, pred.time_s, _delayed(pred.height_m, d), _delayed(pred.force_N, d),
-                          None if pred.lift_off_time_s is None else pred.lift_off_time_s + d,
-                          load_velocity_m_per_s=None if v is None else _delayed(v, d))
-    return pred
+    factor (``Nuisance.fmax_factors``) scales F_max; the electromechanical delay moves the
+    stimulation (onset and end) later by the delay, in every mode. The recorded events stay
+    where they were: a quick release is a mechanical event at its recorded time, and a
+    light load that the passive force lifts before the stimulation moves from t = 0
+    whatever the delay (a shifted copy of the prediction would move that too). A delay
+    between ticks gives the onset interval its duty fraction (``TrialPlan.stim_array``),
+    so the prediction is continuous in the delay for the optimiser's finite differences."""
+    d = spec.nuisance.delay_s
+    if d > 0.0:
+        cond = dataclasses.replace(cond, stim_on_s=cond.stim_on_s + d)
+    return _simulate_one(spec, cond, index)
 
 
 def _simulate_one(spec: ModelSpec, cond: Condition, index: int | None) -> Prediction:

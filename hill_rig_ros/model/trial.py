@@ -34,6 +34,13 @@ def _tick(t_s: float | None) -> int | None:
     return None if t_s is None else int(round(t_s / DT_S))
 
 
+def _grid(ticks: float) -> float:
+    """A time in ticks, snapped to the whole tick it is within 1e-6 ticks of (0.1 s / 1 ms
+    is 100.00000000000001 in floating point, and must switch STIM at exactly tick 100)."""
+    r = round(ticks)
+    return float(r) if abs(ticks - r) < 1e-6 else ticks
+
+
 @dataclass(frozen=True)
 class TrialPlan:
     """Timing of one trial (s, from the trial start t = 0)."""
@@ -59,13 +66,17 @@ class TrialPlan:
         return int(round(self.duration_s / DT_S))
 
     def stim_array(self) -> np.ndarray:
-        """STIM applied over each sample interval [t_k, t_k+1), k = 0..n-1."""
+        """STIM applied over each sample interval [t_k, t_k+1), k = 0..n-1: the level times
+        the fraction of the interval during which the stimulation is on. Times on the 1 ms
+        grid give 0 or the level; an onset or end between ticks (a fractional
+        electromechanical delay, lab/simulate.py) gives its interval the duty fraction, so
+        the STIM integral is exact and the response is continuous in the onset time."""
         n = self.n_samples
-        s = np.zeros(n)
-        on = _tick(self.stim_on_s)
-        off = _tick(self.stim_on_s + self.stim_duration_s)
-        s[max(on, 0):max(min(off, n), 0)] = self.stim_level
-        return s
+        on = _grid(self.stim_on_s / DT_S)
+        off = _grid((self.stim_on_s + self.stim_duration_s) / DT_S)
+        k = np.arange(n, dtype=float)
+        duty = np.clip(np.minimum(k + 1.0, off) - np.maximum(k, on), 0.0, 1.0)
+        return duty * self.stim_level
 
     @property
     def release_tick(self) -> int | None:
