@@ -269,10 +269,17 @@ def test_velocity_increases_with_force_over_all_branches(m):
         assert np.all(np.diff(v) > 0)
 
 
-def test_negative_CE_force_gives_dVdF_con_times_force(m):
-    a0, A, B = hill_state(m, m.l_CE_opt_m, 1.0)
+@pytest.mark.parametrize("q", [1e-4, 0.3, 1.0])
+def test_negative_CE_force_continues_eq6_linearly_with_slope_dVdF_con(m, q):
+    # Sect. 2.2.3 gives dl_CE/dt = dVdF_con F_CE for F_CE < 0; read literally it jumps by
+    # v_max at F_CE = 0 (Eq. 6 gives -v_max there). Table 1 calls it the "linear concentric
+    # continuation of l_CE(F_CE)": continued from -v_max (Eq. 7), slope dVdF_con = 4.5e3 m/(s N)
+    a0, A, B = hill_state(m, m.l_CE_opt_m, q)
+    vmax = B / A * m.l_CE_opt_m * a0
     for F in (-1e-6, -0.01, -1.0):
-        assert v_undamped(m, F, a0, A, B) == pytest.approx(4.5e3 * F, rel=1e-12)
+        assert v_undamped(m, F, a0, A, B) == pytest.approx(-vmax + 4.5e3 * F, rel=1e-12)
+    assert v_undamped(m, -1e-18, a0, A, B) == pytest.approx(v_undamped(m, 0.0, a0, A, B), rel=1e-9)
+    assert v_undamped(m, 0.0, a0, A, B) == pytest.approx(-vmax, rel=1e-12)
 
 
 # ------------------------------------------------------------------ Eq. 18 roots and damped balances

@@ -134,6 +134,21 @@ def _independent_lift_off(cfg, load):
     return float(sol.t_events[0][0]), lambda t: F_see(float(sol.sol(t)[0]))
 
 
+@pytest.mark.parametrize("dense", [True, False])
+def test_passively_lifted_load_agrees_with_the_reference(cfg, dense):
+    """A 100 g load on a long MTC with a short PEE (L_PEE0 0.91 of Table 2) rises on the
+    passive force before the (late) stimulation: the MTC shortens faster than v_max of the
+    barely active CE, so Eq. 3 asks for F_CE < 0. With the continuation of Sect. 2.2.3 read
+    literally (dl_CE/dt = dVdF_con F_CE, a jump of v_max at F_CE = 0) the integrators
+    disagreed by 350 um here; continued from Eq. 6's -v_max they agree to < 0.1 count."""
+    c = cfg.replace_muscle(L_PEE0=0.91 * cfg.muscle.L_PEE0)
+    plan = TrialPlan(0.01, 0.3, None, 0.2)
+    ref = simulate_trial_scipy(c, Mode.CONCENTRIC, plan, load_kg=0.1, length_m=0.0605, rtol=1e-9)
+    assert ref.height_m[9] > 1e-6                                  # it does rise before the stimulation
+    r = simulate_trial(c, Mode.CONCENTRIC, plan, load_kg=0.1, length_m=0.0605, dense=dense)
+    assert np.max(np.abs(r.height_m - ref.height_m)) < 0.5e-6      # m; an encoder count is 5 um
+
+
 @pytest.mark.parametrize("load", [0.1, 1.8])
 def test_lift_off_located_at_force_equal_weight(cfg, load):
     t_ref, force_at = _independent_lift_off(cfg, load)

@@ -151,7 +151,10 @@ def v_CE_undamped(F_ce, F_max, a0, A_rel, B_rel, l_opt, S_ecc, F_ecc, dVdF_con, 
     point (F_trans, v_trans) just before its pole.
     """
     if F_ce < 0.0:
-        return dVdF_con * F_ce
+        # continued from Eq. 6's value at F_CE = 0 (-v_max): the paper's dVdF_con F_CE
+        # alone jumps by v_max there, and a discontinuous rhs makes the result depend on
+        # the integrator (docs/model.md, "Negative CE force")
+        return v_CE_concentric_eq6(0.0, F_max, a0, A_rel, B_rel, l_opt) + dVdF_con * F_ce
     F0 = F_max * a0
     if F_ce <= F0:
         return v_CE_concentric_eq6(F_ce, F_max, a0, A_rel, B_rel, l_opt)
