@@ -60,6 +60,19 @@ def test_nuisance_only_null_data_give_none(tmp_path):
     assert res["noise"]["position"]["sd"] > res["noise"]["position"]["floor"]
 
 
+def test_a_base_fit_stuck_short_of_the_noise_is_restarted_before_unexplained(tmp_path):
+    # the same null data; the base fit and every search starved (2 evaluations): without
+    # restarts the lab cannot tell these data from an unexplained effect
+    truth_dataset(tmp_path, seed=1, protocol="tiny")
+    starved = {**TEST_EFFORT, "base_nfev": 2, "screen_nfev": 1, "refine_nfev": 2, "polish_nfev": 0,
+               "extend_top": 0, "restarts": 0}
+    assert analyze(tmp_path, effort=starved)["cause"] == "unexplained"
+    res = analyze(tmp_path, effort={**starved, "restarts": 8, "restart_nfev": 40})
+    assert res["cause"] == "none", (res["notes"], res["goodness_of_fit"])
+    assert any("fitted again from" in n for n in res["notes"])
+    assert res["goodness_of_fit"]["base_within_noise"]
+
+
 def test_mechanism_of_the_library_is_named_with_held_out_gain(tmp_path):
     truth_dataset(tmp_path, seed=2, mechanism="serial_damping_force_dependent")
     res = analyze(tmp_path, effort=TEST_EFFORT)

@@ -30,7 +30,8 @@ from . import diagnose as D
 from ._blas import single_threaded_blas
 from .data import LabTrial, Windows, load_dataset
 from .identify import FitProblem, FitResult, NuisanceOptions, fit, free_specs
-from .mechanisms import BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, base_spec, mechanism_names, set_values
+from .mechanisms import (BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, base_spec, get_value, mechanism_names,
+                         set_values)
 from .progress import Progress
 from .select import Candidate, LooResult, extend, judge, loo_refit, rank, refine
 from .simulate import Predictor
@@ -46,10 +47,17 @@ UNEXPLAINED = "unexplained"
 #: fits reach the noise level under the nuisances (docs/model-lab.md); the perturbed paper
 #: story took 338 s at load 4 (~133 s of CPU per core), the 2-minute target is not met.
 THOROUGH = dict(base_nfev=80, screen_nfev=12, refine_nfev=60, top=3, n_draws=4, loo_iter=2, screen_starts=2,
-                polish_nfev=100, extend_top=2)
+                polish_nfev=100, extend_top=2, restarts=8, restart_nfev=80)
 #: Reduced effort for tests and quick looks.
 FAST = dict(base_nfev=60, screen_nfev=8, refine_nfev=50, top=2, n_draws=2, loo_iter=1, screen_starts=2,
-            polish_nfev=80, extend_top=2)
+            polish_nfev=80, extend_top=2, restarts=8, restart_nfev=60)
+
+#: Restarts of the base fit before "unexplained": every muscle parameter of the file times
+#: a factor drawn uniformly from 1 -+ RESTART_SPREAD (clipped to the lab's bounds), the
+#: spread by which a specimen may differ from the file (issue 8: +-10 %); a fixed seed,
+#: so the answer does not depend on anything but the data.
+RESTART_SPREAD = 0.10
+RESTART_SEED = 20071
 
 
 def write_json_atomic(path: str | Path, doc: dict) -> Path:
@@ -198,7 +206,8 @@ def analyze(dataset_dir: str | Path, params: str | Path | None = None, **kwargs)
         statistical bound if larger; default 0.5)
     windows : analysis windows (``data.Windows``)
     effort : "thorough" (default), "fast", or a mapping overriding base_nfev, screen_nfev,
-        refine_nfev, top, n_draws, loo_iter
+        refine_nfev, top, n_draws, loo_iter, screen_starts, polish_nfev, extend_top,
+        restarts, restart_nfev (``THOROUGH``)
     workers : simulation processes (default: CPU count, at most 4)
     progress : None (silent), "bar" (tqdm bar on stderr: stage, fraction, time left) or a
         callable receiving one line per stage (e.g. ``identify.print_progress``)
@@ -392,6 +401,8 @@ def _run(dataset_dir, params, free, windows, opts, workers, prog: Progress, pena
                 vd = judge(rk, tolerance)
                 if vd.cause == UNEXPLAINED and opts.get("polish_nfev", 0) > 0:
                     rk, vd = _polish(rk, vd, file_spec, opts, tolerance, prog, only=more)
+        if vd.cause == UNEXPLAINED and opts.get("restarts", 0) > 0:
+            rk, vd = _restart_base(rk, vd, pr, fit_start, base_free, nopts, file_spec, opts, tolerance, prog)
         base_c = rk.candidates[NONE]
         base_final = base_c.fine or base
         cause = vd.cause
@@ -513,11 +524,7 @@ def _polish(rk, vd, file_spec, opts, tolerance, prog, only=None):
             continue
         fr = fit(c.fine.problem, z0=c.fine.z, max_nfev=opts["polish_nfev"])
         if fr.cost_per_sample < c.fine.cost_per_sample:
-            groups = c.loo.score_groups if c.loo is not None else []
-            c.fine = fr
-            c.loo = loo_refit(fr, file_spec, n_iter=opts["loo_iter"])
-            c.loo.score_groups = [g for g in c.loo.by_group if not groups or g in groups]
-            c.score = c.loo.score_over(c.loo.score_groups) + rk.penalty_per_param * c.n_params
+            _adopt(rk, c, fr, file_spec, opts)
             changed = True
     if not changed:
         return rk, vd
@@ -526,6 +533,57 @@ def _polish(rk, vd, file_spec, opts, tolerance, prog, only=None):
     out = judge(rk, tolerance)
     out.notes.insert(0, f"{' and '.join(dict.fromkeys(names))} were fitted further ({opts['polish_nfev']} more "
                         f"evaluations) before the verdict")
+    return rk, out
+
+
+def _adopt(rk, c: Candidate, fr: FitResult, file_spec, opts) -> None:
+    """Candidate ``c`` takes the better fit ``fr``: honest folds from it, and its score
+    over the groups it was scored on before."""
+    groups = c.loo.score_groups if c.loo is not None else []
+    c.fine = fr
+    c.loo = loo_refit(fr, file_spec, n_iter=opts["loo_iter"])
+    c.loo.score_groups = [g for g in c.loo.by_group if not groups or g in groups]
+    c.score = c.loo.score_over(c.loo.score_groups) + rk.penalty_per_param * c.n_params
+
+
+def _restart_base(rk, vd, pr, fit_start, base_free, nopts, file_spec, opts, tolerance, prog):
+    """Before answering "unexplained": the base model fitted again from ``restarts`` starts
+    drawn around the file (``RESTART_SPREAD``), until one fits within noise. A better fit
+    replaces ``none``'s, and the ranking and verdict are decided again. Measured on null
+    data: a base fit from the file stopped at chi^2/N 9.4 (its PEE and descending limb
+    bent: F_PEE 1.78 of the file for a truth at 1.02); 4 of 5 random starts reached
+    chi^2/N 0.97-1.2."""
+    n = int(opts["restarts"])
+    c = rk.candidates[NONE]
+    if c.fine is None:
+        return rk, vd
+    rng = np.random.default_rng(RESTART_SEED)
+    prog.stage("restarts", expected_ticks=n * (opts["restart_nfev"] + 2))
+    best = None
+    for k in range(n):
+        start = {}
+        for p in base_free:
+            if p.path.startswith("muscle."):
+                v = float(get_value(fit_start, p.path)) * rng.uniform(1.0 - RESTART_SPREAD, 1.0 + RESTART_SPREAD)
+                start[p.path] = min(max(v, p.lower), p.upper)
+        prob = FitProblem(pr, set_values(fit_start, start), base_free, progress=prog,
+                          label=f"base fit (restart {k + 1})", nuisance=nopts)
+        try:
+            fr = fit(prob, max_nfev=opts["restart_nfev"])
+        except ValueError:       # a start the core rejects (e.g. L_PEE0 >= 1 + dW_des)
+            continue
+        if fr.cost_per_sample < (best or c.fine).cost_per_sample:
+            best = fr
+            if all(g.within_noise for g in fr.goodness(tolerance).values()):
+                break
+    if best is None:
+        return rk, vd
+    _adopt(rk, c, best, file_spec, opts)
+    from .select import redecide
+    rk = redecide(rk)
+    out = judge(rk, tolerance)
+    out.notes.insert(0, f"none was fitted again from {k + 1} start(s) around the parameter file "
+                        f"(+-{100 * RESTART_SPREAD:.0f} %): chi^2/N {best.cost_per_sample:.3g}")
     return rk, out
 
 
