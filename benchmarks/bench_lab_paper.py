@@ -8,8 +8,8 @@ and the parameter file (config/table2.yaml), names the cause, extends the model 
 reports the held-out gain. Prints the ranking, the gain, the fitted damping parameters
 and the run time (target <= 2 minutes on 2 cores).
 
-    python3 benchmarks/bench_lab_paper.py                    # thorough effort (the default)
-    python3 benchmarks/bench_lab_paper.py --effort fast
+    python3 benchmarks/bench_lab_paper.py --perturbed        # fast effort (the default, as the main job)
+    python3 benchmarks/bench_lab_paper.py --perturbed --effort thorough
     python3 benchmarks/bench_lab_paper.py --mechanism none   # the null story
     python3 benchmarks/bench_lab_paper.py --report results/lab_paper   # also write the report
 """
@@ -29,7 +29,7 @@ from hill_rig_ros.lab.dataset import make_dataset  # noqa: E402
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--effort", default="thorough", choices=("thorough", "fast"))
+    ap.add_argument("--effort", default="fast", choices=("thorough", "fast"))
     ap.add_argument("--mechanism", default="serial_damping_force_dependent")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=None)

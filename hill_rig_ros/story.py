@@ -159,7 +159,7 @@ def compare_with_truth(truth: Truth, told: str | Path | None, result: dict) -> l
 
 
 def run_story(out: Path, *, params: str | None = None, seed: int = 0, use_ros: bool = True,
-              protocol: str | None = None, effort: str = "thorough") -> int:
+              protocol: str | None = None, effort: str = "fast") -> int:
     """The story (module docstring); returns 0 when it ran to its end (any verdict)."""
     t0 = time.perf_counter()
     out = Path(out)

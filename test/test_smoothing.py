@@ -206,6 +206,18 @@ def test_rest_before_a_lift_off_is_kept_out_of_the_smoothing():
     assert np.isnan(f[rest]).all() and np.isfinite(f[~rest]).all()
 
 
+def test_an_onset_candidate_without_a_spline_is_skipped_not_fatal():
+    # measured in the lab's diagnosis: a one-count motion in the last sample of a segment;
+    # the first candidate onset (0.05 samples before it) leaves the spline's normal
+    # equations singular (Cholesky failed and took the whole analysis with it)
+    from hill_rig_ros.analysis.smoothing.offline import _locate_onset
+    u = np.arange(1.0, 23.0)
+    y = np.zeros(22)
+    y[-1] = -STEP
+    ua, crit = _locate_onset(u, y, 4, 62817.56857245736, 1.0, 22.0, zero_left=2)
+    assert 1.0 <= ua < 22.0 and math.isfinite(crit)
+
+
 def test_detect_motion_finds_lift_off_and_landing():
     x = np.zeros(100)
     x[30:60] = np.arange(1, 31) * STEP          # moves from sample 30, back on the support at 60

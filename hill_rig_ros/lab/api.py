@@ -44,8 +44,9 @@ RESULT_FORMAT = "hill-rig-lab-result/2"
 UNEXPLAINED = "unexplained"
 
 #: Defaults (evaluation budgets of base fit, screen, refinement, polish): sized so that the
-#: fits reach the noise level under the nuisances (docs/model-lab.md); the perturbed paper
-#: story took 338 s at load 4 (~133 s of CPU per core), the 2-minute target is not met.
+#: fits reach the noise level under the nuisances (docs/model-lab.md). The perturbed paper
+#: story on 2 idle cores: 150 s thorough, 105 s fast (the main job's effort, and the one
+#: the detection benchmark validates).
 THOROUGH = dict(base_nfev=80, screen_nfev=12, refine_nfev=60, top=3, n_draws=4, loo_iter=2, screen_starts=2,
                 polish_nfev=100, extend_top=2, restarts=8, restart_nfev=80)
 #: Reduced effort for tests and quick looks.

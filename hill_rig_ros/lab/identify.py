@@ -336,8 +336,10 @@ class FitProblem:
         full = np.interp(k, idx, corr)
         if t.mode != "isometric":
             full[k < idx[0]] = 0.0                     # the load rests before its window
-            # the factor moves the lift-off too: let the smoother locate it (lift-off None)
-            return dataclasses.replace(pred, height_m=pred.height_m + full,
+            # the factor moves the lift-off too: let the smoother locate it (lift-off None);
+            # the linear correction of a later lift-off dips below the support, where no
+            # load goes (a -1 count blip there broke the smoother's onset search)
+            return dataclasses.replace(pred, height_m=np.maximum(pred.height_m + full, 0.0),
                                        lift_off_time_s=None if t.mode == "concentric" else pred.lift_off_time_s)
         return dataclasses.replace(pred, force_N=pred.force_N + full)
 

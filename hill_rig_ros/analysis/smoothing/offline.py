@@ -63,13 +63,21 @@ def _locate_onset(u, y, m, lam, lo: float, hi: float, zero_left: int = 1):
     uu, yy = u[keep], y[keep]
 
     def q(ua: float) -> float:
-        return _fit_fixed(uu, yy, m, lam, ua=ua, zero_left=zero_left)[2]
+        try:
+            return _fit_fixed(uu, yy, m, lam, ua=ua, zero_left=zero_left)[2]
+        except np.linalg.LinAlgError:
+            # no spline starts here: its normal equations are singular (measured: a motion of
+            # one sample at the end of its segment, onset 0.05 samples before it)
+            return math.inf
 
     hi_c = hi - 0.05
     grid = np.arange(hi_c, lo - 1e-9, -0.5)
     if grid.size == 0 or grid[-1] > lo + 1e-9:
         grid = np.r_[grid, lo]
     vals = np.array([q(g) for g in grid])
+    if not np.any(np.isfinite(vals)):
+        raise ValueError(f"no onset in samples [{lo:g}, {hi:g}) of the record admits a spline fit "
+                         f"({np.count_nonzero(uu >= hi)} sample(s) of motion up to the end of its segment)")
     j = int(np.argmin(vals))
     a = max(lo, grid[j] - 0.5)
     b = min(hi_c, grid[j] + 0.5)
