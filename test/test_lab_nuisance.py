@@ -175,3 +175,22 @@ def test_repeated_quick_releases_are_simulated_at_their_own_f_max(qr_twice):
     assert max(simulated) < 1.5, simulated
     for i in qr:
         assert got[trials[i].name]["fmax_factor"] == pytest.approx(truth[trials[i].name], abs=2e-3)
+
+
+def test_corrected_heights_never_go_below_the_support(heavy_dataset):
+    # F_max 3 % too high: each concentric trial's profiled F_max factor is below 1, and its
+    # linear correction (a later lift-off) is negative around the simulated lift-off, where
+    # the load sits on its support
+    cfg = load_config()
+    trials = labdata.load_dataset(heavy_dataset)
+    spec = set_values(base_spec(cfg), {"muscle.F_max_N": 1.03 * cfg.muscle.F_max_N})
+    with Predictor(trials, workers=0) as pr:
+        prob = FitProblem(pr, spec, free_specs(["F_max_N"]), nuisance=NuisanceOptions(
+            extra_mass=False, delay=False, lengths=False, force_offsets=False))
+        preds = prob.predictions(prob.start_z())
+        conc = [i for i, t in enumerate(trials) if t.mode == "concentric"]
+        assert conc
+        for i in conc:
+            p = preds[pr.trial_condition[i]]
+            assert prob.trial_nuisances({pr.trial_condition[i]: p} | preds)[trials[i].name]["fmax_factor"] < 1.0
+            assert np.min(prob.corrected_prediction(i, p).height_m) >= 0.0
