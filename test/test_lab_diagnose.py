@@ -71,3 +71,14 @@ def test_eigenoscillation_finding_for_missing_serial_damping(tmp_path):
     dz = [d for d in disc if "_concentric_1800g" in d.trial and d.feature == "damping_ratio"][0]
     assert dz.data > dz.model + 3 * np.hypot(dz.data_sd, dz.model_sd)
     assert MECHANISMS  # the library is importable alongside
+
+
+def test_discrepancy_without_any_sd_is_zero_when_equal_and_signed_infinite_otherwise():
+    import warnings
+    from hill_rig_ros.lab.diagnose import Discrepancy
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")      # inf * sign(0) = nan came with a RuntimeWarning
+        assert Discrepancy("t", "f", 1.0, 1.0, "m", 0.0, 0.0).z == 0.0
+        assert Discrepancy("t", "f", 1.0, 2.0, "m", 0.0, float("nan")).z == float("inf")
+        assert Discrepancy("t", "f", 2.0, 1.0, "m", 0.0, 0.0).z == -float("inf")
+        assert Discrepancy("t", "f", 1.0, 2.0, "m", 0.3, 0.4).z == pytest.approx(2.0)

@@ -84,7 +84,11 @@ class Discrepancy:
     @property
     def z(self) -> float:
         s = math.sqrt(np.nansum([self.data_sd ** 2, self.model_sd ** 2]))
-        return (self.model - self.data) / s if s > 0 else float("inf") * np.sign(self.model - self.data)
+        diff = self.model - self.data
+        if s > 0:
+            return diff / s
+        # no SD on either side: equal values are no discrepancy, any other is infinitely sure
+        return 0.0 if diff == 0 else float("inf") * float(np.sign(diff))
 
     def as_dict(self) -> dict:
         def num(x):
