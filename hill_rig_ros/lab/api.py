@@ -47,11 +47,15 @@ UNEXPLAINED = "unexplained"
 #: fits reach the noise level under the nuisances (docs/model-lab.md). The perturbed paper
 #: story on 2 idle cores: 150 s thorough, 105 s fast (the main job's effort, and the one
 #: the detection benchmark validates).
+#: ``extend_top``: before "unexplained" every mechanism not yet refined is refined (the
+#: screen's 8-12 evaluations on a few parameters are a rough look: measured, force-dependent
+#: serial damping screened sixth of seven behind a bent base fit, never refined, answer
+#: "unexplained"; refined, chi^2/N 1.04 and named).
 THOROUGH = dict(base_nfev=80, screen_nfev=12, refine_nfev=60, top=3, n_draws=4, loo_iter=2, screen_starts=2,
-                polish_nfev=100, extend_top=2, restarts=8, restart_nfev=80)
+                polish_nfev=100, extend_top=len(MECHANISMS), restarts=8, restart_nfev=80)
 #: Reduced effort for tests and quick looks.
 FAST = dict(base_nfev=60, screen_nfev=8, refine_nfev=50, top=2, n_draws=2, loo_iter=1, screen_starts=2,
-            polish_nfev=80, extend_top=2, restarts=8, restart_nfev=60)
+            polish_nfev=80, extend_top=len(MECHANISMS), restarts=8, restart_nfev=60)
 
 #: Restarts of the base fit before "unexplained": every muscle parameter of the file times
 #: a factor drawn uniformly from 1 -+ RESTART_SPREAD (clipped to the lab's bounds), the
