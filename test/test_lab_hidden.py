@@ -26,7 +26,7 @@ from hill_rig_ros.model import load_config
 
 #: reduced effort of the suite (the defaults are the "thorough" set of lab.api)
 TEST_EFFORT = {"base_nfev": 25, "screen_nfev": 5, "refine_nfev": 10, "top": 1, "n_draws": 2, "loo_iter": 1,
-               "polish_nfev": 10}
+               "polish_nfev": 10, "extend_top": 3, "restarts": 2, "restart_nfev": 25}
 
 
 def truth_dataset(directory, seed, mechanism=None, out_of_library=None, protocol="reduced"):

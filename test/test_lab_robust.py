@@ -15,7 +15,7 @@ from hill_rig_ros.lab.dataset import make_dataset
 REPO = Path(__file__).resolve().parents[1]
 #: the smallest run through every stage: few evaluations, two free parameters, one nuisance
 MINIMAL = dict(effort={"base_nfev": 3, "screen_nfev": 1, "refine_nfev": 2, "top": 1, "n_draws": 1, "loo_iter": 1,
-                       "polish_nfev": 1},
+                       "polish_nfev": 1, "extend_top": 1, "restarts": 1, "restart_nfev": 2},
                free=["F_max_N", "tau_q_s"], nuisance={"extra_mass": False, "lengths": False, "force_offsets": False,
                                                      "fmax_variability": False})
 
