@@ -33,7 +33,7 @@ from .identify import FitProblem, FitResult, NuisanceOptions, fit, free_specs
 from .mechanisms import (BASE_PARAMETERS, DEFAULT_FREE, MECHANISMS, NONE, base_spec, get_value, mechanism_names,
                          set_values)
 from .progress import Progress
-from .select import Candidate, LooResult, extend, judge, loo_refit, rank, refine
+from .select import Candidate, LooResult, extend, judge, loo_refit, rank, redecide, refine
 from .simulate import Predictor
 
 __all__ = ["analyze", "RESULT_FORMAT", "FAST", "THOROUGH", "UNEXPLAINED", "write_json_atomic"]
@@ -533,11 +533,16 @@ def _polish(rk, vd, file_spec, opts, tolerance, prog, only=None):
             changed = True
     if not changed:
         return rk, vd
-    from .select import redecide
+    return _decide_again(rk, tolerance, f"{' and '.join(dict.fromkeys(names))} were fitted further "
+                                        f"({opts['polish_nfev']} more evaluations) before the verdict")
+
+
+def _decide_again(rk, tolerance, why: str):
+    """Ranking and verdict decided again after a candidate took a better fit; ``why``
+    leads the verdict's notes."""
     rk = redecide(rk)
     out = judge(rk, tolerance)
-    out.notes.insert(0, f"{' and '.join(dict.fromkeys(names))} were fitted further ({opts['polish_nfev']} more "
-                        f"evaluations) before the verdict")
+    out.notes.insert(0, why)
     return rk, out
 
 
@@ -584,12 +589,8 @@ def _restart_base(rk, vd, pr, fit_start, base_free, nopts, file_spec, opts, tole
     if best is None:
         return rk, vd
     _adopt(rk, c, best, file_spec, opts)
-    from .select import redecide
-    rk = redecide(rk)
-    out = judge(rk, tolerance)
-    out.notes.insert(0, f"none was fitted again from {k + 1} start(s) around the parameter file "
-                        f"(+-{100 * RESTART_SPREAD:.0f} %): chi^2/N {best.cost_per_sample:.3g}")
-    return rk, out
+    return _decide_again(rk, tolerance, f"none was fitted again from {k + 1} start(s) around the parameter file "
+                                        f"(+-{100 * RESTART_SPREAD:.0f} %): chi^2/N {best.cost_per_sample:.3g}")
 
 
 def _noise_summary(trials):

@@ -86,20 +86,14 @@ def _simulate(spec: ModelSpec, cond: Condition, index: int | None = None) -> Pre
     whatever the delay (a shifted copy of the prediction would move that too). A delay
     between ticks gives the onset interval its duty fraction (``TrialPlan.stim_array``),
     so the prediction is continuous in the delay for the optimiser's finite differences."""
-    d = spec.nuisance.delay_s
-    if d > 0.0:
-        cond = dataclasses.replace(cond, stim_on_s=cond.stim_on_s + d)
-    return _simulate_one(spec, cond, index)
-
-
-def _simulate_one(spec: ModelSpec, cond: Condition, index: int | None) -> Prediction:
-    """The core's trial for ``cond`` (mass and F_max factor applied, no delay)."""
+    nui = spec.nuisance
+    if nui.delay_s > 0.0:
+        cond = dataclasses.replace(cond, stim_on_s=cond.stim_on_s + nui.delay_s)
     cfg = spec.config
     if cond.mode == "isometric" and cond.transducer_compliance_m_per_N is not None and \
             cfg.instruments.transducer_compliance_m_per_N != cond.transducer_compliance_m_per_N:
         cfg = dataclasses.replace(cfg, instruments=dataclasses.replace(
             cfg.instruments, transducer_compliance_m_per_N=cond.transducer_compliance_m_per_N))
-    nui = spec.nuisance
     factor = dict(nui.fmax_factors).get(index, 1.0) if nui.fmax_factors else 1.0
     if factor != 1.0:
         cfg = dataclasses.replace(cfg, muscle=dataclasses.replace(cfg.muscle, F_max_N=cfg.muscle.F_max_N * factor))
