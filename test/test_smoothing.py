@@ -81,6 +81,40 @@ def test_polynomials_in_the_null_space_are_reproduced_with_their_derivatives(ord
     assert np.max(np.abs(sm.acceleration_m_per_s2 - a)) < 1e-8
 
 
+@pytest.mark.parametrize("zero_left", [0, 1, 2])
+def test_the_spline_solves_its_penalised_least_squares_problem(zero_left):
+    # second method: the same minimisation as one dense least-squares problem
+    # [B; sqrt(lam) L] z = [y; 0], its basis and penalty built from scipy's BSpline
+    # (the penalty's m-th derivative at m + 1 Gauss points per knot interval: exact),
+    # solved by SVD (condition of the augmented matrix, not of the normal equations)
+    from scipy.interpolate import BSpline
+
+    from hill_rig_ros.analysis.smoothing.spline import _PenalisedSpline
+    rng = np.random.default_rng(7)
+    n, m = 600, 4
+    u = np.arange(float(n))
+    y = np.cumsum(rng.normal(size=n)) * 1e-3 + 1e-2 * np.sin(u / 40.0)
+    lam = cutoff_to_lam(40.0)            # the smoothers' floor: every fit uses lam <= this
+    ps = _PenalisedSpline(u, m, ua=-0.4 if zero_left else None, zero_left=zero_left)
+    z, c = ps.fit(y, lam)
+    x = ps.evaluate(z, c, u)[0]
+    t, k = ps.t, 2 * m - 1
+    basis = BSpline(t, np.eye(len(t) - k - 1), k, extrapolate=False)
+    B = basis(np.clip(u, t[0], t[-1]))
+    g, w = np.polynomial.legendre.leggauss(m + 1)
+    a, b = np.unique(t)[:-1], np.unique(t)[1:]
+    xq = ((b - a)[:, None] * (g + 1.0) / 2.0 + a[:, None]).ravel()
+    L = np.sqrt(((b - a)[:, None] * w / 2.0).ravel())[:, None] * basis.derivative(m)(xq)
+    if zero_left:   # x^(1..p) = 0 at the onset: the first p + 1 coefficients are equal
+        B = np.c_[B[:, :zero_left + 1].sum(axis=1), B[:, zero_left + 1:]]
+        L = np.c_[L[:, :zero_left + 1].sum(axis=1), L[:, zero_left + 1:]]
+    zr = np.linalg.lstsq(np.vstack([B, math.sqrt(lam) * L]), np.r_[y, np.zeros(len(L))], rcond=None)[0]
+    xr = B @ zr
+    # 1e-5 of the signal: the precision the lam range is sized for (spline.py); measured
+    # ~1e-6 (the penalty matrix as Cm^T Q Cm instead of a sum of squares: 6e-5 at p = 1)
+    assert np.max(np.abs(x - xr)) < 1e-5 * np.max(np.abs(xr))
+
+
 @pytest.mark.parametrize("f_hz", [10.0, 20.0, 40.0, 70.0])
 def test_interior_gain_is_that_of_the_penalty(f_hz):
     # minimising sum (y - x)^2 + lam int (x'''')^2 acts on a sinusoid of w rad/sample

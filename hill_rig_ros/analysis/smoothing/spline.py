@@ -6,6 +6,7 @@ and the choice of one lam by GCV, UBRE or the discrepancy principle.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -69,30 +70,71 @@ def lam_to_cutoff(lam: float, sample_rate_hz: float = 1000.0,
 
 
 # ------------------------------------------------------------- penalised spline --
-def _derivative_maps(t: np.ndarray, k: int, upto: int) -> list:
-    """Sparse maps from B-spline coefficients to those of the j-th derivative spline
-    (knots t[j:len(t)-j], degree k - j), j = 0..upto (de Boor's difference formula)."""
+def _derivative_bands(t: np.ndarray, k: int, upto: int) -> list:
+    """Maps from B-spline coefficients to those of the j-th derivative spline (knots
+    t[j:len(t)-j], degree k - j), j = 0..upto (de Boor's difference formula), as bands:
+    map j has its j + 1 non-zeros of row i in columns i..i + j, w[i, l] = C_j[i, i + l].
+
+    Bands in numpy, not scipy.sparse products: each sparse operation costs ~0.1 ms of
+    overhead, and the onset search of the offline smoother builds ~50 splines per onset."""
     nb = len(t) - k - 1
-    C = sp.identity(nb, format="csr")
-    maps = [C]
+    w = np.ones((nb, 1))
+    out = [w]
     tt, kk = t, k
     for _ in range(upto):
-        n = len(tt) - kk - 1
-        den = tt[kk + 1:kk + n] - tt[1:n]
-        D = sp.diags([-np.ones(n - 1), np.ones(n - 1)], [0, 1], shape=(n - 1, n), format="csr")
-        C = (sp.diags(kk / den) @ D @ C).tocsr()
-        maps.append(C)
+        n = w.shape[0]
+        scale = kk / (tt[kk + 1:kk + n] - tt[1:n])
+        nxt = np.zeros((n - 1, w.shape[1] + 1))
+        nxt[:, 1:] += w[1:]             # + C_j[i + 1, :]
+        nxt[:, :-1] -= w[:-1]           # - C_j[i, :]
+        w = scale[:, None] * nxt
+        out.append(w)
         tt, kk = tt[1:-1], kk - 1
-    return maps
+    return out
 
 
-def _band(M, bw: int) -> np.ndarray:
-    """Upper band storage (LAPACK 'U') of a symmetric sparse matrix."""
-    n = M.shape[0]
-    ab = np.zeros((bw + 1, n))
-    for d in range(bw + 1):
-        ab[bw - d, d:] = M.diagonal(d)
-    return ab
+def _band_to_csr(w: np.ndarray, ncols: int) -> sp.csr_matrix:
+    """CSR matrix with row i equal to w[i, l] at column i + l."""
+    n, b = w.shape
+    cols = np.arange(n)[:, None] + np.arange(b)[None, :]
+    return sp.csr_matrix((w.ravel(), cols.ravel(), np.arange(0, n * b + 1, b)), shape=(n, ncols))
+
+
+def _merge_first(M: sp.csr_matrix, p: int) -> sp.csr_matrix:
+    """M @ T for the merge T of the first p + 1 columns into one (``_PenalisedSpline``)."""
+    M = M.tocsr()
+    if p == 0:
+        return M
+    out = sp.csr_matrix((M.data.copy(), np.maximum(M.indices - p, 0), M.indptr.copy()),
+                        shape=(M.shape[0], M.shape[1] - p))
+    out.sum_duplicates()
+    return out
+
+
+def _gram_band(M: sp.csr_matrix, bw: int) -> np.ndarray:
+    """Upper band storage (LAPACK 'U', bandwidth ``bw``) of M^T M, from the rows of M
+    (sums of outer products of each row's non-zeros; entries beyond the band dropped)."""
+    n = M.shape[1]
+    nnz = np.diff(M.indptr)
+    r = int(nnz.max()) if nnz.size else 0
+    if r == 0:
+        return np.zeros((bw + 1, n))
+    slot = np.arange(r)[None, :]
+    pos = np.minimum(M.indptr[:-1, None] + slot, max(M.nnz - 1, 0))
+    valid = slot < nnz[:, None]
+    V = np.where(valid, M.data[pos], 0.0)
+    C = np.where(valid, M.indices[pos], 0)
+    d = C[:, None, :] - C[:, :, None]                  # pair (a, b): col_b - col_a
+    prod = V[:, :, None] * V[:, None, :]
+    keep = (d >= 0) & (d <= bw) & (prod != 0.0)
+    col = np.broadcast_to(C[:, None, :], d.shape)
+    idx = (bw - d[keep]) * n + col[keep]
+    return np.bincount(idx, weights=prod[keep], minlength=(bw + 1) * n).reshape(bw + 1, n)
+
+
+@functools.lru_cache(maxsize=None)
+def _gauss_legendre(m: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.polynomial.legendre.leggauss(m)
 
 
 def _band_inverse(cb: np.ndarray) -> np.ndarray:
@@ -155,17 +197,16 @@ class _PenalisedSpline:
         nb = len(t) - k - 1
         self.u = u
         B = BSpline.design_matrix(np.clip(u, ua, ub), t, k).tocsr()
-        maps = _derivative_maps(t, k, m)
-        self.maps = maps
-        # Gram matrix of the degree m-1 B-splines (m-point Gauss-Legendre is exact)
+        self._bands = _derivative_bands(t, k, m)
+        self._maps: dict[int, sp.csr_matrix] = {}
+        # the penalty: m-point Gauss-Legendre on every knot interval is exact for the
+        # squared m-th derivative (degree m - 1 B-splines)
         brk = np.unique(t)
-        g, w = np.polynomial.legendre.leggauss(m)
+        g, w = _gauss_legendre(m)
         a, b = brk[:-1], brk[1:]
         xq = ((b - a)[:, None] * (g[None, :] + 1.0) / 2.0 + a[:, None]).ravel()
         wq = ((b - a)[:, None] * w[None, :] / 2.0).ravel()
         Wq = BSpline.design_matrix(xq, t[m:len(t) - m], m - 1).tocsr()
-        Cm = maps[m]
-        Om = (Cm.T @ (Wq.T @ sp.diags(wq) @ Wq) @ Cm).tocsr()
         p = zero_left
         if p:
             rows = np.r_[np.arange(nb)]
@@ -174,16 +215,25 @@ class _PenalisedSpline:
         else:
             T = sp.identity(nb, format="csr")
         self.T = T
-        self.BT = (B @ T).tocsr()
-        self.G = _band((self.BT.T @ self.BT).tocsr(), k)
-        self.O = _band((T.T @ Om @ T).tocsr(), k)
-        # the penalty value as a sum of squares of the m-th derivative at the quadrature
-        # points (z^T O z cancels catastrophically when z has large smooth components)
-        self._pen_map = (sp.diags(np.sqrt(wq)) @ Wq @ Cm @ T).tocsr()
+        self.BT = _merge_first(B, p)
+        self.G = _gram_band(self.BT, k)
+        # the penalty as a sum of squares of the m-th derivative at the quadrature points:
+        # one map gives both the penalty matrix and the penalty value (z^T O z cancels
+        # catastrophically when z has large smooth components)
+        pm = Wq @ self.derivative_map(m)
+        pm.data *= np.repeat(np.sqrt(wq), np.diff(pm.indptr))
+        self._pen_map = _merge_first(pm, p)
+        self.O = _gram_band(self._pen_map, k)
         self.n = len(u)
         self.ua, self.span = ua, max(ub - ua, 1.0)
         self.powers = [0] + list(range(zero_left + 1, m))
         self.P = self._poly_basis(u)[0]
+
+    def derivative_map(self, j: int) -> sp.csr_matrix:
+        """Sparse map from the coefficients to those of the j-th derivative spline."""
+        if j not in self._maps:
+            self._maps[j] = _band_to_csr(self._bands[j], len(self.t) - self.k - 1)
+        return self._maps[j]
 
     def _poly_basis(self, ue: np.ndarray) -> list:
         """Null-space polynomials (and their 1st, 2nd derivatives, sample units) at ue."""
@@ -250,7 +300,7 @@ class _PenalisedSpline:
         out = []
         for j in range(3):
             Dj = BSpline.design_matrix(ue, t[j:len(t) - j], k - j).tocsr()
-            out.append((Dj @ self.maps[j] @ self.T).tocsr())
+            out.append((Dj @ self.derivative_map(j) @ self.T).tocsr())
         return out
 
 
