@@ -169,6 +169,11 @@ def _run_dense(y, phase, P, flags, stim, release_k, rtol, out, phase_out, stats)
     return lift_off
 
 
+# Phase by code as an object array: one fancy index per trial instead of a Python loop over
+# its samples (that loop was a fifth of the lab's simulation time)
+_PHASES = np.array([PHASE_FROM_CODE[c] for c in range(len(PHASE_FROM_CODE))], dtype=object)
+
+
 def _result(rig: Rig, plan: TrialPlan, stim: np.ndarray, out: np.ndarray, phases: np.ndarray,
             lift_off: float | None, stats: dict) -> TrialResult:
     n = plan.n_samples
@@ -177,7 +182,7 @@ def _result(rig: Rig, plan: TrialPlan, stim: np.ndarray, out: np.ndarray, phases
     return TrialResult(
         time_s=np.arange(n) / SAMPLE_RATE_HZ, stim=stim, q=out[:, 0].copy(), l_ce_m=out[:, 1].copy(),
         l_m_m=out[:, 2].copy(), v_m_m_per_s=out[:, 3].copy(), f_mtc_N=out[:, 4].copy(),
-        height_m=out[:, 5].copy(), phase=np.array([PHASE_FROM_CODE[int(c)] for c in phases], dtype=object),
+        height_m=out[:, 5].copy(), phase=_PHASES[phases],
         mode=rig.mode, load_kg=rig.load_kg, length_m=rig.length_m, plan=plan, variant=rig.variant,
         extensions=rig.extensions, lift_off_time_s=lift_off,
         release_time_s=(plan.release_tick / SAMPLE_RATE_HZ if plan.release_tick is not None
