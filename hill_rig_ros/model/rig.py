@@ -99,14 +99,20 @@ def initial_state(config: Config, P: np.ndarray, flags: np.ndarray, x0: float,
     hatze = extensions.activation is Activation.HATZE
     a_rest = 0.0 if hatze else m.q0
 
+    q = config.hatze.q0 if hatze else m.q0
+    # the derived constants once (they are properties of the frozen parameter set, and
+    # brentq calls the residual ~14 times per trial)
+    see = (m.l_SEE0_m, m.l_SEE_nll_m, m.nu_SEE, m.K_SEE_nl, m.K_SEE_l_N_per_m, m.dF_SEE0_N)
+    pee = (m.l_PEE0_m, m.nu_PEE, m.K_PEE)
+    isom = (m.l_CE_opt_m, m.dW_asc, m.nu_CE_asc, m.dW_des, m.nu_CE_des)
+    f_eps, f_act = m.F_EPS, q * m.F_max_N
+
     def residual(l_ce: float) -> float:
-        q = config.hatze.q0 if hatze else m.q0
         l_m = mtc_length(l_ce, x0, P)
-        F_see = el.F_SEE_eq4(l_m - l_ce, m.l_SEE0_m, m.l_SEE_nll_m, m.nu_SEE, m.K_SEE_nl, m.K_SEE_l_N_per_m,
-                             m.dF_SEE0_N)
-        F_pee = el.F_PEE_eq14(l_ce, m.l_PEE0_m, m.nu_PEE, m.K_PEE)
-        F_iso = max(el.F_isom_eq5(l_ce, m.l_CE_opt_m, m.dW_asc, m.nu_CE_asc, m.dW_des, m.nu_CE_des), m.F_EPS)
-        return F_see - F_pee - q * m.F_max_N * F_iso
+        F_see = el.F_SEE_eq4(l_m - l_ce, *see)
+        F_pee = el.F_PEE_eq14(l_ce, *pee)
+        F_iso = max(el.F_isom_eq5(l_ce, *isom), f_eps)
+        return F_see - F_pee - f_act * F_iso
 
     lo = 0.01 * m.l_CE_opt_m
     hi = min(1.99 * m.l_CE_opt_m, x0 - m.l_SEE0_m)
