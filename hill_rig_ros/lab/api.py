@@ -498,7 +498,7 @@ def _run(dataset_dir, params, free, windows, opts, workers, prog: Progress, pena
         "extended_fit": (None if ext_c is None else
                          {"mechanism": ext_name, "cost_per_sample": _num(ext_c.fine.cost_per_sample)}),
         "warnings": list(dict.fromkeys(base.warnings + base_final.warnings + (final.warnings if final else []))),
-        "notes": rk.notes + vd.notes,
+        "notes": rk.all_notes + vd.notes,
         "causes_known": list(mechanism_names()) + [UNEXPLAINED],
         "timing": {"seconds": round(time.perf_counter() - t_start, 2), "simulations": n_sims,
                    "simulations_restarted_after_stall": n_timeouts, "stages": stage_times},

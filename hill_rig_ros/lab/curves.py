@@ -251,7 +251,7 @@ def analyze_curves(dataset_dir, params=None, *, effort="fast", workers: int | No
         "margin_groups_fraction": api._num(rk.margin_groups),
         "penalty_per_parameter": api._num(rk.penalty_per_param),
         "goodness_of_fit": api._clean(vd.goodness),
-        "findings": findings, "notes": rk.notes + vd.notes,
+        "findings": findings, "notes": rk.all_notes + vd.notes,
         "gain": gain,
         "stated": stated,
         "curves": per_curve,

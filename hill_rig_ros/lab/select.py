@@ -91,7 +91,12 @@ class Ranking:
     margin: float
     margin_groups: float        # fraction of groups where the cause beats the runner-up
     penalty_per_param: float
-    notes: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)      # what was done (refits, restarts)
+    decision: list[str] = field(default_factory=list)   # why this cause (redone by redecide)
+
+    @property
+    def all_notes(self) -> list[str]:
+        return self.notes + self.decision
 
 
 def _groups(predictor: Predictor, trials: Sequence[int]) -> dict[str, list[int]]:
@@ -603,8 +608,11 @@ def redecide(rk: Ranking) -> Ranking:
     return _decide(rk.candidates, chosen, rk.penalty_per_param, list(rk.notes))
 
 
-def _decide(cands: dict[str, Candidate], chosen: Sequence[str], pen: float, notes: list[str]) -> Ranking:
-    """Order the scored candidates (refined first), name the winner and the cause."""
+def _decide(cands: dict[str, Candidate], chosen: Sequence[str], pen: float, done: list[str]) -> Ranking:
+    """Order the scored candidates (refined first), name the winner and the cause.
+    ``done``: notes on what was done so far; the decision's own notes start empty (a
+    decision taken again must not carry the reasons of the one it replaces)."""
+    notes: list[str] = []
     refined = sorted(chosen, key=lambda k: (cands[k].score, cands[k].n_params))
     rest = sorted((k for k in cands if k not in chosen), key=lambda k: (cands[k].score, cands[k].n_params))
     order = refined + rest
@@ -653,7 +661,8 @@ def _decide(cands: dict[str, Candidate], chosen: Sequence[str], pen: float, note
         a, b = cands[winner].loo.by_group, cands[runner].loo.by_group
         common = [g for g in a if g in b]
         frac = float(np.mean([a[g] < b[g] for g in common])) if common else float("nan")
-    return Ranking(cands, order, cause, winner, float(margin), frac, pen, list(dict.fromkeys(notes)))
+    return Ranking(cands, order, cause, winner, float(margin), frac, pen, list(dict.fromkeys(done)),
+                   list(dict.fromkeys(notes)))
 
 
 @dataclass
