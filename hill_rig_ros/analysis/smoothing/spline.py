@@ -112,24 +112,14 @@ def _merge_first(M: sp.csr_matrix, p: int) -> sp.csr_matrix:
 
 
 def _gram_band(M: sp.csr_matrix, bw: int) -> np.ndarray:
-    """Upper band storage (LAPACK 'U', bandwidth ``bw``) of M^T M, from the rows of M
-    (sums of outer products of each row's non-zeros; entries beyond the band dropped)."""
-    n = M.shape[1]
-    nnz = np.diff(M.indptr)
-    r = int(nnz.max()) if nnz.size else 0
-    if r == 0:
-        return np.zeros((bw + 1, n))
-    slot = np.arange(r)[None, :]
-    pos = np.minimum(M.indptr[:-1, None] + slot, max(M.nnz - 1, 0))
-    valid = slot < nnz[:, None]
-    V = np.where(valid, M.data[pos], 0.0)
-    C = np.where(valid, M.indices[pos], 0)
-    d = C[:, None, :] - C[:, :, None]                  # pair (a, b): col_b - col_a
-    prod = V[:, :, None] * V[:, None, :]
-    keep = (d >= 0) & (d <= bw) & (prod != 0.0)
-    col = np.broadcast_to(C[:, None, :], d.shape)
-    idx = (bw - d[keep]) * n + col[keep]
-    return np.bincount(idx, weights=prod[keep], minlength=(bw + 1) * n).reshape(bw + 1, n)
+    """Upper band storage (LAPACK 'U', bandwidth ``bw``) of M^T M (entries beyond the band,
+    none for the spline's banded maps, dropped)."""
+    P = (M.T @ M).tocoo()
+    d = P.col - P.row
+    keep = (d >= 0) & (d <= bw)
+    ab = np.zeros((bw + 1, M.shape[1]))
+    ab[bw - d[keep], P.col[keep]] = P.data[keep]
+    return ab
 
 
 @functools.lru_cache(maxsize=None)
