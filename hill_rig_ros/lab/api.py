@@ -373,7 +373,7 @@ def _run(dataset_dir, params, free, windows, opts, workers, prog: Progress, pena
     base_free = free_specs(free_names) + nui_specs
     trials = load_dataset(dataset_dir, windows, noise_from_data=noise_from_data)
     if not any(t.mode != "isometric" for t in trials):
-        base_free = [p for p in base_free if p.name != "extra_moving_mass_kg"]
+        base_free = [p for p in base_free if p.name not in ("extra_moving_mass_kg", "encoder_scale")]
     if all(t.mode == "quick_release" for t in trials):
         base_free = [p for p in base_free if p.name != "delay_s"]
     prog.message(f"lab: {len(trials)} trials from {dataset_dir}")

@@ -6,7 +6,7 @@
 
     hill-rig analyze DATASET_DIR [--params FILE] --json RESULT.json --report REPORT_DIR
                      [--free NAME,NAME,...] [--effort thorough|fast] [--workers N] [--quiet]
-                     [--no-nuisance NAME ...] [--metadata-noise] [--tolerance X]
+                     [--no-nuisance NAME ...] [--encoder-scale] [--metadata-noise] [--tolerance X]
     hill-rig analyze DIR1 DIR2 ... --out OUT_DIR [--engine local|dask] [--address ADDR]
                      [--reports] [--cluster-workers N] [options above]   (docs/cluster.md)
     hill-rig make-dataset OUT_DIR [--mechanism NAME] [--magnitude X] [--set NAME=VALUE ...]
@@ -57,6 +57,9 @@ def add_subcommands(subparsers) -> None:
                    choices=("extra_mass", "delay", "lengths", "force_offsets", "fmax_variability"),
                    help="do not fit this nuisance (repeatable): extra_mass, delay, lengths, force_offsets, "
                         "fmax_variability")
+    p.add_argument("--encoder-scale", action="store_true",
+                   help="also fit one scale of every recorded height (0.97-1.03: a reel whose "
+                        "circumference is not known to better than ~0.1 %%)")
     p.add_argument("--metadata-noise", action="store_true",
                    help="noise SDs from the instrument metadata only (default: estimated from the data, "
                         "metadata as the floor)")
@@ -98,7 +101,10 @@ def run(args) -> int:
     if args.lab_command == "analyze":
         from .api import analyze
         free = None if args.free is None else [s.strip() for s in args.free.split(",") if s.strip()]
-        nuisance = {n: False for n in args.no_nuisance} or None
+        nuisance = {n: False for n in args.no_nuisance}
+        if args.encoder_scale:
+            nuisance["encoder_scale"] = True
+        nuisance = nuisance or None
         opts = dict(params=args.params, free=free, effort=args.effort, nuisance=nuisance,
                     noise_from_data=not args.metadata_noise, tolerance=args.tolerance)
         from .batch import is_batch, run_cli

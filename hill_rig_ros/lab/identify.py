@@ -64,6 +64,8 @@ class NuisanceOptions:
     one F_max factor per trial (Gaussian prior of SD ``fmax_sd`` relative: the data
     determine it where a condition is repeated), profiled out linearly for isometric and
     concentric trials and simulated exactly for quick releases (``FitProblem.fmax_centre``).
+    ``encoder_scale`` (off unless asked for): one scale of every recorded height (0.97-1.03;
+    measured: a reel 0.2 % off its nominal 100 mm turns null data into "unexplained").
     """
     extra_mass: bool = True
     delay: bool = True
@@ -71,6 +73,7 @@ class NuisanceOptions:
     force_offsets: bool = True
     fmax_variability: bool = True
     fmax_sd: float = 0.03
+    encoder_scale: bool = False
 
     def __post_init__(self):
         if not (0.0 < self.fmax_sd <= 0.5):
@@ -78,7 +81,7 @@ class NuisanceOptions:
 
     @classmethod
     def off(cls) -> "NuisanceOptions":
-        return cls(False, False, False, False, False)
+        return cls(False, False, False, False, False, encoder_scale=False)
 
     def free_specs(self, config) -> list[ParameterSpec]:
         """The nuisances that are ordinary free parameters (mass, delay, lengths)."""
@@ -88,6 +91,8 @@ class NuisanceOptions:
             out.append(NUISANCE_PARAMETERS["extra_moving_mass_kg"])
         if self.delay:
             out.append(NUISANCE_PARAMETERS["delay_s"])
+        if self.encoder_scale:
+            out.append(NUISANCE_PARAMETERS["encoder_scale"])
         if self.lengths:
             out += length_nuisance_specs(config)
         return out

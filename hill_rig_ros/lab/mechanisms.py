@@ -41,9 +41,12 @@ class Nuisance:
     recorded stimulation and the muscle (the stimulation reaches the muscle that much
     later); ``fmax_factors`` are per-condition F_max factors ((condition index, factor)
     pairs of the lab's Predictor: the centres of the per-trial F_max variability that
-    ``identify.FitProblem`` simulates exactly, see its ``fmax_centre``)."""
+    ``identify.FitProblem`` simulates exactly, see its ``fmax_centre``); ``encoder_scale``
+    is the true metres per nominal metre of the encoder (a reel whose circumference is not
+    the 100 mm of 20 000 counts: the recorded height is the true one times it)."""
     extra_moving_mass_kg: float = 0.0
     delay_s: float = 0.0
+    encoder_scale: float = 1.0
     fmax_factors: tuple[tuple[int, float], ...] = ()
 
 
@@ -186,10 +189,12 @@ SEE_LINEAR_PART: tuple[str, ...] = ("dF_SEE0_N", "dU_SEE_nll", "dU_SEE_l")
 
 
 #: Nuisance parameters fitted with every model (docs/model-lab.md, "Nuisances"):
-#: bounds as the issue states them (0-20 g, 0-10 ms).
+#: bounds as the issue states them (0-20 g, 0-10 ms); the encoder scale (opt-in) within
+#: +-3 % (a reel circumference known to 3 mm in 100 mm).
 NUISANCE_PARAMETERS: dict[str, ParameterSpec] = {p.name: p for p in [
     _ps("nuisance.extra_moving_mass_kg", "kg", 0.0, 0.02, doc="moving mass not in the recorded load"),
     _ps("nuisance.delay_s", "s", 0.0, 0.01, doc="electromechanical delay after the recorded stimulation"),
+    _ps("nuisance.encoder_scale", "1", 0.97, 1.03, doc="recorded height per true height (reel calibration)"),
 ]}
 
 #: Fixed lengths of the parameter file freed within these relative bounds.

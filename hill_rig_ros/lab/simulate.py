@@ -116,6 +116,10 @@ def _simulate(spec: ModelSpec, cond: Condition, index: int | None = None) -> Pre
     v = None
     if cond.mode != "isometric" and spec.extensions.series_compliance_m_per_N == 0.0:
         v = -np.asarray(r.v_m_m_per_s, float)
+    if cond.mode != "isometric" and nui.encoder_scale != 1.0:
+        # what the encoder reads of the true motion (the mechanics stay the true ones)
+        h = h * nui.encoder_scale
+        v = None if v is None else v * nui.encoder_scale
     return Prediction(True, r.time_s, h, f, r.lift_off_time_s, load_velocity_m_per_s=v)
 
 

@@ -86,6 +86,8 @@ class Truth:
     force_noise_ar1_phi: float = 0.0
     mains_hum_N: float = 0.0
     mains_hz: float = 50.0
+    # recorded height per true height (a reel off its nominal circumference; set by hand)
+    encoder_scale: float = 1.0
 
     @property
     def expected_cause(self) -> str:
@@ -179,7 +181,7 @@ def write_truth_dataset(out_dir: str | Path, truth: Truth, protocol: str | Path 
         seen = dataclasses.replace(res) if hasattr(res, "__dataclass_fields__") else res
         jitter = truth.position_noise_sd_m * rng.standard_normal(res.height_m.size)
         jitter[0] = 0.0     # the encoder is zeroed on the resting load at the trial start
-        seen.height_m = res.height_m + jitter
+        seen.height_m = res.height_m * truth.encoder_scale + jitter
         seen.f_mtc_N = res.f_mtc_N + offset + truth.force_noise_sd_N * rng.standard_normal(res.f_mtc_N.size)
         if truth.force_noise_ar1_sd_N > 0 or truth.mains_hum_N > 0:
             # a stream of its own: truths without these draw exactly what they drew before
