@@ -84,7 +84,7 @@ class NuisanceOptions:
         return cls(False, False, False, False, False, encoder_scale=False)
 
     def free_specs(self, config) -> list[ParameterSpec]:
-        """The nuisances that are ordinary free parameters (mass, delay, lengths)."""
+        """The nuisances that are ordinary free parameters (mass, delay, encoder scale, lengths)."""
         from .mechanisms import NUISANCE_PARAMETERS, length_nuisance_specs
         out = []
         if self.extra_mass:
