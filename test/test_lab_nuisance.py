@@ -196,18 +196,18 @@ def test_corrected_heights_never_go_below_the_support(heavy_dataset):
             assert np.min(prob.corrected_prediction(i, p).height_m) >= 0.0
 
 
-def test_an_encoder_scale_is_fitted_when_asked_for(tmp_path):
+def test_the_encoder_scale_is_fitted(tmp_path):
     # a reel 1 % larger than its nominal circumference: every recorded height is 1.01 of
-    # the true one (truth side: Truth.encoder_scale), on a perturbed null truth; asked for,
-    # the lab fits that scale and finds nothing else (measured, not asked for, on this
-    # truth with its recorded counts scaled by 1.01: "unexplained", position chi^2/N 24)
+    # the true one (truth side: Truth.encoder_scale), on a perturbed null truth; the lab
+    # fits that scale and finds nothing else (measured without the nuisance, on this truth
+    # with its recorded counts scaled by 1.01: "unexplained", position chi^2/N 24)
     from hill_rig_ros.lab.api import analyze
     truth = draw_truth(load_config(), np.random.default_rng(70_000), None)
     truth.encoder_scale = 1.01
     write_truth_dataset(tmp_path, truth, "reduced", seed=0)
     effort = {"base_nfev": 25, "screen_nfev": 5, "refine_nfev": 10, "top": 1, "n_draws": 1, "loo_iter": 1,
               "polish_nfev": 10, "extend_top": 1, "restarts": 1, "restart_nfev": 25}
-    res = analyze(tmp_path, effort=effort, nuisance={"encoder_scale": True})
+    res = analyze(tmp_path, effort=effort)
     assert res["cause"] == "none", (res["notes"], res["goodness_of_fit"])
     scale = res["nuisance"]["encoder_scale"]
     # within 0.1 % (10 % of the imposed error; quantisation and noise allow far less)

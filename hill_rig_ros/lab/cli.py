@@ -6,7 +6,7 @@
 
     hill-rig analyze DATASET_DIR [--params FILE] --json RESULT.json --report REPORT_DIR
                      [--free NAME,NAME,...] [--effort thorough|fast] [--workers N] [--quiet]
-                     [--no-nuisance NAME ...] [--encoder-scale] [--metadata-noise] [--tolerance X]
+                     [--no-nuisance NAME ...] [--metadata-noise] [--tolerance X]
     hill-rig analyze DIR1 DIR2 ... --out OUT_DIR [--engine local|dask] [--address ADDR]
                      [--reports] [--cluster-workers N] [options above]   (docs/cluster.md)
     hill-rig make-dataset OUT_DIR [--mechanism NAME] [--magnitude X] [--set NAME=VALUE ...]
@@ -54,12 +54,10 @@ def add_subcommands(subparsers) -> None:
     p.add_argument("--workers", type=int, default=None, help="simulation threads (default: CPU count, max 4)")
     p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     p.add_argument("--no-nuisance", action="append", default=[], metavar="NAME",
-                   choices=("extra_mass", "delay", "lengths", "force_offsets", "fmax_variability"),
+                   choices=("extra_mass", "delay", "lengths", "force_offsets", "fmax_variability",
+                            "encoder_scale"),
                    help="do not fit this nuisance (repeatable): extra_mass, delay, lengths, force_offsets, "
-                        "fmax_variability")
-    p.add_argument("--encoder-scale", action="store_true",
-                   help="also fit one scale of every recorded height (0.97-1.03: a reel whose "
-                        "circumference is not known to better than ~0.1 %%)")
+                        "fmax_variability, encoder_scale")
     p.add_argument("--metadata-noise", action="store_true",
                    help="noise SDs from the instrument metadata only (default: estimated from the data, "
                         "metadata as the floor)")
@@ -101,10 +99,7 @@ def run(args) -> int:
     if args.lab_command == "analyze":
         from .api import analyze
         free = None if args.free is None else [s.strip() for s in args.free.split(",") if s.strip()]
-        nuisance = {n: False for n in args.no_nuisance}
-        if args.encoder_scale:
-            nuisance["encoder_scale"] = True
-        nuisance = nuisance or None
+        nuisance = {n: False for n in args.no_nuisance} or None
         opts = dict(params=args.params, free=free, effort=args.effort, nuisance=nuisance,
                     noise_from_data=not args.metadata_noise, tolerance=args.tolerance)
         from .batch import is_batch, run_cli

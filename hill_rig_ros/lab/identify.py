@@ -64,8 +64,8 @@ class NuisanceOptions:
     one F_max factor per trial (Gaussian prior of SD ``fmax_sd`` relative: the data
     determine it where a condition is repeated), profiled out linearly for isometric and
     concentric trials and simulated exactly for quick releases (``FitProblem.fmax_centre``).
-    ``encoder_scale`` (off unless asked for): one scale of every recorded height (0.97-1.03;
-    measured: a reel 0.2 % off its nominal 100 mm turns null data into "unexplained").
+    ``encoder_scale``: one scale of every recorded height (0.97-1.03; measured without it:
+    a reel 0.2 % off its nominal 100 mm turned null data into "unexplained").
     """
     extra_mass: bool = True
     delay: bool = True
@@ -73,7 +73,7 @@ class NuisanceOptions:
     force_offsets: bool = True
     fmax_variability: bool = True
     fmax_sd: float = 0.03
-    encoder_scale: bool = False
+    encoder_scale: bool = True
 
     def __post_init__(self):
         if not (0.0 < self.fmax_sd <= 0.5):

@@ -189,8 +189,8 @@ SEE_LINEAR_PART: tuple[str, ...] = ("dF_SEE0_N", "dU_SEE_nll", "dU_SEE_l")
 
 
 #: Nuisance parameters fitted with every model (docs/model-lab.md, "Nuisances"):
-#: bounds as the issue states them (0-20 g, 0-10 ms); the encoder scale (opt-in) within
-#: +-3 % (a reel circumference known to 3 mm in 100 mm).
+#: bounds as the issue states them (0-20 g, 0-10 ms); the encoder scale within +-3 % (a
+#: reel circumference known to 3 mm in 100 mm).
 NUISANCE_PARAMETERS: dict[str, ParameterSpec] = {p.name: p for p in [
     _ps("nuisance.extra_moving_mass_kg", "kg", 0.0, 0.02, doc="moving mass not in the recorded load"),
     _ps("nuisance.delay_s", "s", 0.0, 0.01, doc="electromechanical delay after the recorded stimulation"),
