@@ -81,7 +81,8 @@ class NuisanceOptions:
 
     @classmethod
     def off(cls) -> "NuisanceOptions":
-        return cls(False, False, False, False, False, encoder_scale=False)
+        return cls(extra_mass=False, delay=False, lengths=False, force_offsets=False, fmax_variability=False,
+                   encoder_scale=False)
 
     def free_specs(self, config) -> list[ParameterSpec]:
         """The nuisances that are ordinary free parameters (mass, delay, encoder scale, lengths)."""

@@ -184,11 +184,11 @@ class _PenalisedSpline:
         inner = u[(u > ua + 0.25) & (u < ub)]
         t = np.r_[np.full(k + 1, ua), inner, np.full(k + 1, ub)]
         self.t = t
-        nb = len(t) - k - 1
         self.u = u
         B = BSpline.design_matrix(np.clip(u, ua, ub), t, k).tocsr()
         self._bands = _derivative_bands(t, k, m)
         self._maps: dict[int, sp.csr_matrix] = {}
+        self._nb = len(t) - k - 1
         # the penalty: m-point Gauss-Legendre on every knot interval is exact for the
         # squared m-th derivative (degree m - 1 B-splines)
         brk = np.unique(t)
@@ -198,13 +198,6 @@ class _PenalisedSpline:
         wq = ((b - a)[:, None] * w[None, :] / 2.0).ravel()
         Wq = BSpline.design_matrix(xq, t[m:len(t) - m], m - 1).tocsr()
         p = zero_left
-        if p:
-            rows = np.r_[np.arange(nb)]
-            cols = np.r_[np.zeros(p + 1, dtype=int), np.arange(1, nb - p)]
-            T = sp.csr_matrix((np.ones(nb), (rows, cols)), shape=(nb, nb - p))
-        else:
-            T = sp.identity(nb, format="csr")
-        self.T = T
         self.BT = _merge_first(B, p)
         self.G = _gram_band(self.BT, k)
         # the penalty as a sum of squares of the m-th derivative at the quadrature points:
@@ -222,7 +215,7 @@ class _PenalisedSpline:
     def derivative_map(self, j: int) -> sp.csr_matrix:
         """Sparse map from the coefficients to those of the j-th derivative spline."""
         if j not in self._maps:
-            self._maps[j] = _band_to_csr(self._bands[j], len(self.t) - self.k - 1)
+            self._maps[j] = _band_to_csr(self._bands[j], self._nb)
         return self._maps[j]
 
     def _poly_basis(self, ue: np.ndarray) -> list:
@@ -290,7 +283,7 @@ class _PenalisedSpline:
         out = []
         for j in range(3):
             Dj = BSpline.design_matrix(ue, t[j:len(t) - j], k - j).tocsr()
-            out.append((Dj @ self.derivative_map(j) @ self.T).tocsr())
+            out.append(_merge_first(Dj @ self.derivative_map(j), self.p))
         return out
 
 
