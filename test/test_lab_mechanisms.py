@@ -54,9 +54,8 @@ def test_apply_sets_the_core_fields_named_in_the_brief():
     assert s.variant is Variant.NONE and s.extensions.coulomb_friction_N == 0.3
     s = M.MECHANISMS["series_compliance"].apply(spec, {"series_compliance_m_per_N": 1e-4})
     assert s.extensions.series_compliance_m_per_N == 1e-4
-    s = M.MECHANISMS["activation_length_dependent"].apply(spec, {"m_per_s": 12.0, "k": 3.0})
-    assert s.extensions.activation is Activation.HATZE
-    assert (s.config.hatze.m_per_s, s.config.hatze.k) == (12.0, 3.0)
+    s = M.MECHANISMS["activation_length_dependent"].apply(spec, {"activation_length_exponent": 1.5})
+    assert s.extensions.activation is Activation.ZAJAC and s.extensions.activation_length_exponent == 1.5
     # the base spec itself is untouched (frozen dataclasses, replaced copies)
     assert spec.variant is Variant.NONE and spec.config.muscle.D_SE == load_config().muscle.D_SE
 

@@ -162,6 +162,34 @@ def test_activation_steady_state_is_one_plus_q0(cfg):
     assert np.all(np.diff(r.q) >= 0)
 
 
+@pytest.mark.parametrize("k", [1.5, -2.0])
+def test_length_dependent_activation_scales_both_time_constants_by_the_length_power(cfg, k):
+    # Eq. 1 with tau_q (l_CE/l_CE,opt)^-k: along the isometric trajectory (l_CE moves from
+    # ~0.9 to ~1.05 l_CE,opt, a factor inside the [0.3, 3] bounds) dq/dt is Eq. 1's rate at
+    # that time constant, rise and fall (beta_q = 0.5) alike
+    from hill_rig_ros.model import Extensions
+    c = cfg.replace_muscle(beta_q=0.5)
+    plan = TrialPlan(stim_on_s=0.1, stim_duration_s=0.2, release_s=None, duration_s=0.5)
+    r = simulate_trial(c, Mode.ISOMETRIC, plan, extensions=Extensions(activation_length_exponent=k))
+    m = c.muscle
+    stim = plan.stim_array()[: r.time_s.size]
+    # the rate at sample j acts over (t_j, t_j+1]: compare the mean rate to Eq. 1 at the midpoint
+    tau = m.tau_q_s * (0.5 * (r.l_ce_m[:-1] + r.l_ce_m[1:]) / m.l_CE_opt_m) ** (-k)
+    qm = 0.5 * (r.q[:-1] + r.q[1:])
+    s = stim[:-1]
+    eq1 = (s - s * (1 - m.beta_q) * (qm - m.q0) - m.beta_q * (qm - m.q0)) / tau
+    rate = np.diff(r.q) / H
+    moving = np.abs(eq1) > 1.0
+    assert moving.sum() > 100
+    assert np.max(np.abs(rate[moving] - eq1[moving]) / np.abs(eq1[moving])) < 0.02
+    # and it is not Eq. 1 at the constant tau_q: the length factor is several per cent here
+    eq1_const = eq1 * tau / m.tau_q_s
+    assert np.max(np.abs(rate[moving] - eq1_const[moving]) / np.abs(eq1[moving])) > 0.05
+    # k = 0 is Eq. 1 itself, bit for bit
+    r0 = simulate_trial(c, Mode.ISOMETRIC, plan, extensions=Extensions(activation_length_exponent=0.0))
+    assert np.array_equal(r0.q, simulate_trial(c, Mode.ISOMETRIC, plan).q)
+
+
 # ------------------------------------------------------------------ limit relations
 
 def _max_rel(a, b):

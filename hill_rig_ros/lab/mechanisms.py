@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
 from ..checks import value_text
-from ..model import Activation, Config, Extensions, Variant
+from ..model import Config, Extensions, Variant
 
 __all__ = [
     "ParameterSpec", "BASE_PARAMETERS", "DEFAULT_FREE", "SEE_LINEAR_PART", "SCREEN_BASE", "ModelSpec",
@@ -410,19 +410,18 @@ _MECHS = [
     Mechanism(
         name="activation_length_dependent",
         label="length-dependent activation",
-        description="activation rate depending on l_CE (Hatze 1977, as in Kleinbach et al. 2017)",
-        extensions={"activation": Activation.HATZE},
+        description="activation and deactivation rates depending on l_CE: Eq. 1 with "
+                    "tau_q (l_CE/l_CE,opt)^-k (Hatze 1977's dq/dt(l_CE, q) in its simplest form)",
+        extensions={},
         parameters=(
-            MechanismParameter(_ps("hatze.m_per_s", "1/s", 2.0, 100.0, log=True, doc="Hatze rate constant m"),
-                               off=None, start=(11.3, 30.0), draw=(8.0, 16.0)),
-            MechanismParameter(_ps("hatze.k", "1", 1.2, 20.0, log=True, doc="Hatze length constant k"),
-                               off=None, start=(2.9,), draw=(2.0, 4.0)),
+            MechanismParameter(_ps("extensions.activation_length_exponent", "1", -3.0, 3.0,
+                                   doc="k of the length factor (l_CE/l_CE,opt)^-k on tau_q"),
+                               off=0.0, start=(0.5, 1.5), draw=(0.5, 2.0)),
         ),
-        # Hatze's q(gamma, l_CE) scales the force with length (rho), which trades off
-        # against the force-length and PEE shapes: they are refitted in the screen too
-        coupled=("dW_asc", "nu_CE_asc", "dW_des", "nu_CE_des", "L_PEE0", "nu_PEE", "F_PEE"),
-        ignores=("tau_q_s", "beta_q", "q0"),
-        paper="Sect. 2.2.1 (Hatze 1977; docs/model.md, Hatze activation)"),
+        # at l_CE,opt the factor is 1: k trades off against the rise and fall times themselves
+        coupled=("tau_q_s", "beta_q"),
+        nested=True,
+        paper="Sect. 2.2.1 (Hatze 1977: dq/dt depends on l_CE; docs/model.md)"),
 ]
 
 #: The library, by name. ``none`` is not an entry: it is the base model itself.

@@ -19,6 +19,25 @@ def activation_rate_eq1(q, stim, tau_q, beta_q, q0):
     return (stim - stim * (1.0 - beta_q) * (q - q0) - beta_q * (q - q0)) / tau_q
 
 
+#: bounds of the length factor of tau_q: the time constant stays within a factor of about
+#: three of tau_q however far the CE is from l_CE,opt (the power law has no physiological
+#: basis beyond the working range 0.6-1.4 l_CE,opt)
+ACTIVATION_LENGTH_FACTOR_BOUNDS = (0.3, 3.0)
+
+
+@jit
+def activation_length_factor(l_ce, l_opt, k):
+    """Length-dependent activation (Hatze 1977's dq/dt(l_CE, q), in its simplest form): the
+    factor (l_CE/l_CE,opt)^-k on both time constants of Eq. 1, bounded to [0.3, 3]; k > 0
+    makes activation and deactivation faster at longer CE lengths, k = 0 is Eq. 1."""
+    f = (l_ce / l_opt) ** (-k)
+    if f < 0.3:
+        return 0.3
+    if f > 3.0:
+        return 3.0
+    return f
+
+
 @jit
 def hatze_rho(l_ce, l_opt, c_eta, k):
     """Hatze (1977): length dependence rho(l_CE) = c eta (k - 1)/(k - l_CE/l_opt) l_CE/l_opt."""

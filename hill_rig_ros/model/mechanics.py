@@ -28,7 +28,8 @@ import numpy as np
 
 from ._jit import jit
 from .elements import (
-    A_rel_eq8, B_rel_eq9, F_CE_eq17, F_isom_eq5, F_PEE_eq14, F_SEE_eq4, activation_rate_eq1,
+    A_rel_eq8, B_rel_eq9, F_CE_eq17, F_isom_eq5, F_PEE_eq14, F_SEE_eq4, activation_length_factor,
+    activation_rate_eq1,
     coefficients_parallel_eq19, coefficients_serial_constant_eq22, coefficients_serial_force_eq24,
     dF_PEE_dl_eq14, dF_SEE_dl_eq4, hatze_activation, hatze_gamma_rate, quadratic_minus_root,
     v_CE_overstretched_eq15, v_CE_undamped,
@@ -41,7 +42,8 @@ SECC, FECC, LPEE0, NU_PEE, K_PEE, LSEE0, LSEE_NLL, NU_SEE, K_SEE_NL, K_SEE_L = r
 DF_SEE0, D_PE, D_SE, D_SE_MAX, R_SE, F_EPS, DVDF_CON, DVDF_ECC = range(21, 29)
 MASS, GRAV, D_EXT, F_COUL, COMPL, V_EPS, X_SUPPORT = range(29, 36)
 H_M, H_CETA, H_K, H_NU, H_Q0 = range(36, 41)
-N_PARAMS = 41
+ACT_K = 41
+N_PARAMS = 42
 
 # flags
 F_VARIANT, F_VANSOEST, F_HATZE = 0, 1, 2
@@ -79,6 +81,7 @@ def pack(config: Config, mode: Mode, load_kg: float | None, variant: Variant,
         P[COMPL] = extensions.series_compliance_m_per_N
     P[V_EPS], P[X_SUPPORT] = COULOMB_V_EPS, x_support
     P[H_M], P[H_CETA], P[H_K], P[H_NU], P[H_Q0] = h.m_per_s, h.c_mol_per_l * h.eta_l_per_mol, h.k, h.nu, h.q0
+    P[ACT_K] = extensions.activation_length_exponent
     flags = np.array([VARIANT_CODE[Variant(variant)],
                       1 if m.hill_activation is HillActivation.VAN_SOEST_BOBBERT else 0,
                       1 if extensions.activation is Activation.HATZE else 0], dtype=np.int64)
@@ -187,7 +190,10 @@ def rhs(y, stim, phase, P, flags, dy):
     if flags[F_HATZE] == 1:
         dy[0] = hatze_gamma_rate(a, stim, P[H_M])
     else:
-        dy[0] = activation_rate_eq1(a, stim, P[TAU_Q], P[BETA_Q], P[Q0])
+        tau_q = P[TAU_Q]
+        if P[ACT_K] != 0.0:
+            tau_q *= activation_length_factor(l_ce, P[LOPT], P[ACT_K])
+        dy[0] = activation_rate_eq1(a, stim, tau_q, P[BETA_Q], P[Q0])
     dy[1] = v_ce
     dy[2] = xdot
     if phase == P_FREE:

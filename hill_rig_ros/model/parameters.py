@@ -320,17 +320,26 @@ class Extensions:
     """Model extensions beyond the paper's variants; all off by default.
 
     The model lab's candidate mechanisms ``coulomb_friction``, ``series_compliance`` and
-    ``activation_length_dependent`` are these switches.
+    ``activation_length_dependent`` (``activation_length_exponent``) are these switches;
+    Hatze's activation (``activation``) is a core option for the rig.
     """
     coulomb_friction_N: float = 0.0          # N, dry friction on the load / reel (moving load only)
     series_compliance_m_per_N: float = 0.0   # m/N, wire-and-reel compliance (concentric, quick-release)
     activation: Activation = Activation.ZAJAC
+    # 1, k of tau_q (l_CE/l_CE,opt)^-k in Eq. 1 (elements.activation_length_factor); Eq. 1 only
+    activation_length_exponent: float = 0.0
 
     def __post_init__(self) -> None:
         for name, unit, hi in (("coulomb_friction_N", "N", 100.0), ("series_compliance_m_per_N", "m/N", 1e-2)):
             object.__setattr__(self, name, check_number(f"extensions.{name}", getattr(self, name),
                                                         unit=unit, lo=0.0, hi=hi))
         object.__setattr__(self, "activation", check_choice("extensions.activation", self.activation, Activation))
+        object.__setattr__(self, "activation_length_exponent", check_number(
+            "extensions.activation_length_exponent", self.activation_length_exponent, unit="1", lo=-10.0, hi=10.0))
+        if self.activation is Activation.HATZE and self.activation_length_exponent != 0.0:
+            raise ValueError("extensions.activation_length_exponent = "
+                             f"{self.activation_length_exponent} applies to Eq. 1 activation only; "
+                             "with extensions.activation = hatze it must be 0")
 
 
 @dataclass(frozen=True)
