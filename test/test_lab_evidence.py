@@ -281,3 +281,44 @@ def test_the_sign_test_counts_only_the_groups_a_mechanism_acts_on():
     # a candidate outside the library acts everywhere: the lengths count, as worse
     other = ev["candidates"]["mech_a"]["held_out"]
     assert other["sign_groups_not_counted"] == [] and other["sign_worse"] == 6
+
+
+def _few_loads_evidence(n_loads, worse_loads=(), seed=11):
+    """Two isometric lengths and ``n_loads`` concentric loads; external damping predicts the
+    loads 3x better in SD than the base (but those in ``worse_loads``, 1.5x worse) and the
+    lengths like the base."""
+    rng = np.random.default_rng(seed)
+    trials = [TrialInfo(f"iso_{j}", "isometric/force", f"length {j}", "isometric", float(j), None, 0.05)
+              for j in range(2)]
+    trials += [TrialInfo(f"con_{j}", "concentric/position", f"load {j}", "concentric", float(2 + j),
+                         0.1 * (j + 1), 0.06) for j in range(n_loads)]
+
+    def cand(t):
+        if t.mode == "isometric":
+            return 1.0
+        return 4.5 if int(t.group.split()[1]) in worse_loads else 1.0
+    fits = {"none": _record("none", trials, rng, lambda t: 1.5, lambda t: 1.0 if t.mode == "isometric" else 3.0,
+                            _flat_factors(rng, trials), 0),
+            "external_damping": _record("external_damping", trials, rng, lambda t: 1.2, cand,
+                                        _flat_factors(rng, trials))}
+    return compute(EvidenceInput(trials, fits, "none"))
+
+
+def test_a_sign_test_on_few_groups_asks_every_one_to_be_better():
+    # one-sided sign test: n groups all better give p = 2^-n, so 4 groups cannot reach 0.05;
+    # there every counted group must be better (p = 1/16), and fewer than 4 groups are too few
+    ev = _few_loads_evidence(4)
+    h = ev["candidates"]["external_damping"]["held_out"]
+    assert (h["sign_better"], h["sign_worse"], h["sign_p"]) == (4, 0, pytest.approx(1 / 16))
+    d = decide(ev, _thresholds())
+    assert d.cause == "external_damping" and d.checks["external_damping"]["sign_level"] == pytest.approx(1 / 16)
+    # one of the four loads worse: p = 5/16, not robust, whatever the mean gain
+    ev = _few_loads_evidence(4, worse_loads=(3,))
+    assert ev["candidates"]["external_damping"]["held_out"]["mean_gain"] > 0.1
+    assert decide(ev, _thresholds()).cause != "external_damping"
+    # three loads, all better: p = 1/8 from too few groups
+    d = decide(_few_loads_evidence(3), _thresholds())
+    assert d.cause != "external_damping" and d.checks["external_damping"]["sign_level"] == 0.0
+    # from 5 groups on the fixed level applies (2^-5 < 0.05)
+    d = decide(_few_loads_evidence(5), _thresholds())
+    assert d.cause == "external_damping" and d.checks["external_damping"]["sign_level"] == 0.05

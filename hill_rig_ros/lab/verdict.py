@@ -43,7 +43,7 @@ from .evidence import gain_statistics
 from .mechanisms import MECHANISMS
 
 __all__ = ["Threshold", "Thresholds", "Decision", "decide", "THRESHOLDS_FORMAT", "UNEXPLAINED", "NESTS",
-           "default_thresholds_path"]
+           "SIGN_MIN_GROUPS", "sign_level", "default_thresholds_path"]
 
 THRESHOLDS_FORMAT = "hill-rig-lab-thresholds/1"
 UNEXPLAINED = "unexplained"
@@ -216,6 +216,7 @@ def decide(ev: Mapping, th: Thresholds, reductions: Mapping[str, str] | None = N
         ok, why = _floor_check(cands[name]["in_sample_chi2"], th)
         fl = _nuisance_flags(ns.get(name), th)
         checks[name] = {"mean_gain": h["mean_gain"], "significant": sig, "sign_p": h["sign_p"],
+                        "sign_level": sign_level(h, th) if h.get("mean_gain") is not None else None,
                         "mean_gain_without_largest": wo, "robust": rob, "within_floor": ok,
                         "beyond_floor": why, "order_trend": fl["trend"]}
     ok_b, why_b = _floor_check(cands[base]["in_sample_chi2"], th)
@@ -283,16 +284,32 @@ def decide(ev: Mapping, th: Thresholds, reductions: Mapping[str, str] | None = N
     return Decision(cause, best, reasons, list(dict.fromkeys(warnings)), checks)
 
 
+#: the fewest counted groups a sign test may rest on (every one better: p = 1/16)
+SIGN_MIN_GROUPS = 4
+
+
+def sign_level(h: Mapping, th: Thresholds) -> float:
+    """The sign test's level for these statistics: ``sign_p_max``, except where the counted
+    groups are too few to reach it (one-sided, n groups all better give p = 2^-n; 4 < 1/0.05
+    = 20 < 2^5): there, from SIGN_MIN_GROUPS groups on, the smallest p they can give (every
+    counted group better). Fewer groups than that give no robust gain (level 0)."""
+    n = int(h.get("sign_better", 0)) + int(h.get("sign_worse", 0)) + int(h.get("sign_ties", 0))
+    alpha = th.sign_p_max.value
+    if 0.5 ** n <= alpha:
+        return alpha
+    return 0.5 ** n if n >= SIGN_MIN_GROUPS else 0.0
+
+
 def _gain_test(h: Mapping, th: Thresholds) -> tuple[bool, bool]:
     """Whether held-out gain statistics (``evidence.gain_statistics``) are significant
-    (mean gain >= ``gain_min``) and robust (sign test p <= ``sign_p_max`` and the mean gain
+    (mean gain >= ``gain_min``) and robust (sign test p <= ``sign_level`` and the mean gain
     without the best group >= ``gain_min``); neither without a mean gain."""
     g = h.get("mean_gain")
     if g is None:
         return False, False
     wo = h.get("mean_gain_without_largest")
     return (g >= th.gain_min.value,
-            h["sign_p"] <= th.sign_p_max.value and wo is not None and wo >= th.gain_min.value)
+            h["sign_p"] <= sign_level(h, th) and wo is not None and wo >= th.gain_min.value)
 
 
 def _gain_over(cands: Mapping, larger: str, smaller: str) -> dict:
