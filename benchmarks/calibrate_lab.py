@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
-import math
 import subprocess
 import sys
 from dataclasses import dataclass
