@@ -155,7 +155,7 @@ def main(argv=None) -> int:
         print()
         ratios = [(r["label"], r["wall_s"] / dask["wall_s"]) for r in runs if r is not dask]
         print("   ".join(f"{label} / dask: {ratio:.2f}x" for label, ratio in ratios))
-        print(f"targets (2 idle cores): serial, 1 lab worker / dask >= 1.8; serial, lab default / dask >= 1.0")
+        print("targets (2 idle cores): serial, 1 lab worker / dask >= 1.8; serial, lab default / dask >= 1.0")
         print()
         print(_idle_estimate(runs, dask, summary, os.cpu_count() or 1))
         print(f"same causes and margins in every run: {same}; failed analyses: {failed}; "

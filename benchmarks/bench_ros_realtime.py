@@ -299,7 +299,7 @@ def run_once(opts, seconds: float) -> dict | None:
             hist[int(us)] = hist.get(int(us), 0) + cnt
     r, bb = summary(hist), summary(b["hist"])
     r_max = max(float(w["lateness_max_window_s"]) for w in w_in) * 1e3
-    print(f"  tick lateness                  rig      bare loop   rig / bare")
+    print("  tick lateness                  rig      bare loop   rig / bare")
     print(f"    ticks                  {r['n']:9d}    {bb['n']:9d}")
     print(f"    p50                    {r['p50']:9.3f}    {bb['p50']:9.3f} ms")
     ratio = lambda a, d: a / d if d else float("inf") if a else 1.0  # noqa: E731
@@ -325,8 +325,8 @@ def run_once(opts, seconds: float) -> dict | None:
                 "gc": "a garbage collection in the device process",
                 "blocked": "neither running nor runnable (GIL, lock, page fault, VM steal)",
                 "unattributed": "no scheduler statistics on this kernel"}
-        print(f"  why the rig's late ticks were late (device process, per tick; a tick that "
-              f"catches up after a late one counts under that one's cause"
+        print("  why the rig's late ticks were late (device process, per tick; a tick that "
+              "catches up after a late one counts under that one's cause"
               + ("" if last_attr(windows) else "; NO schedstat: descheduled/blocked unknown")
               + "):")
         for k, v in sorted(causes.items(), key=lambda kv: -kv[1]):

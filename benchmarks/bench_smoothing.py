@@ -20,7 +20,6 @@ Run:  python3 benchmarks/bench_smoothing.py [--sections A,F,S,O] [--seeds 5] [--
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time

@@ -41,7 +41,7 @@ PROTOCOL = {
 
 @pytest.fixture
 def bench(ros):
-    rig = ros.rig(variant="serial_damping_force_dependent")
+    ros.rig(variant="serial_damping_force_dependent")  # the device under test, kept by ros
     rows, live = [], []
     c = ros_contract()
 

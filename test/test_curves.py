@@ -12,7 +12,7 @@ import pytest
 
 from hill_rig_ros.io.curve import read_items
 from hill_rig_ros.io.importer import import_dataset
-from hill_rig_ros.lab.curves import (curve_features, load_curves, model_curve, model_observable,
+from hill_rig_ros.lab.curves import (curve_features, load_curves, model_curve,
                                      noise_difference, noise_local_fit)
 
 DIGITIZED = Path(__file__).parent / "data" / "guenther2007_measured_digitized"

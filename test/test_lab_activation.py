@@ -2,7 +2,6 @@
 relaxation is fitted data, the base fit frees beta_q beside tau_q, and both come back on
 our own isometric recordings (perturbed truth with nuisances, data integrated 100x more
 tightly than the lab predicts, through the instrument models; the lab reads the files)."""
-import dataclasses
 
 import numpy as np
 import pytest

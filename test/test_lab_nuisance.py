@@ -7,7 +7,7 @@ import pytest
 
 from hill_rig_ros.lab import data as labdata
 from hill_rig_ros.lab.identify import FitProblem, NuisanceOptions, fit, free_specs
-from hill_rig_ros.lab.mechanisms import DEFAULT_FREE, Nuisance, base_spec, set_values
+from hill_rig_ros.lab.mechanisms import Nuisance, base_spec, set_values
 from hill_rig_ros.lab.simulate import Predictor, simulate_condition
 from hill_rig_ros.lab.truth import draw_truth, write_truth_dataset
 from hill_rig_ros.model import load_config

@@ -10,7 +10,6 @@ models' vectorised path (the rig uses the scalar one), the encoder geometry of t
 (20000 counts on a 100 mm reel = 5 um), the interface contract msg_defs/interfaces.yaml,
 and rclpy's documented parameter behaviour.
 """
-import json
 import math
 import os
 import time

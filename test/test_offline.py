@@ -10,13 +10,11 @@ at Table 2's D_SE, R_SE) that the lab, told only table2.yaml, must name.
 """
 import hashlib
 import json
-import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 

@@ -50,7 +50,8 @@ from .importer_signals import stimulation_from_level, stimulation_from_ttl
 
 __all__ = ["SOURCE_FORMATS", "MAP_NAMES", "UNITS", "RATE_HZ", "ImportFailure", "ColumnMap",
            "parse_map", "import_dataset", "read_sidecar", "recording_to_trial",
-           "digitized_to_curves", "L_M0_M"]
+           "digitized_to_curves", "L_M0_M", "SIDECAR_KEYS", "Table", "read_table", "TrialImport",
+           "stimulation_from_level", "stimulation_from_ttl"]
 
 
 # ---------------------------------------------------------------------------------

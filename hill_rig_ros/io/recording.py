@@ -50,6 +50,7 @@ from .recording_schema import (HEAD_KEYS, NAME_RE, TAIL_KEYS, COLUMN_UNITS, FORM
                                load_json, parse_column)
 
 __all__ = ["FORMAT", "COLUMN_UNITS", "REQUIRED_COLUMNS", "STATE_COLUMNS", "HIDDEN_KEYS",
+           "INTEGER_COLUMNS", "NULLABLE_COLUMNS",
            "Trial", "write_trial", "read_trial", "read_dataset",
            "columns_from_result", "meta_from_result"]
 

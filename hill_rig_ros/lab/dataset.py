@@ -15,7 +15,7 @@ import dataclasses
 from pathlib import Path
 from typing import Mapping
 
-from ..model import load_config
+from ..model import Config, load_config
 from ..protocol import PROTOCOL_NAMES, Protocol, load_protocol, run_offline
 from .mechanisms import MECHANISMS, NONE, ModelSpec, base_spec, get_value, parameter_spec, set_values
 

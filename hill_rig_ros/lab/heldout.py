@@ -199,6 +199,7 @@ def loo_refit(fitres: FitResult, prior_spec: ModelSpec | None, n_iter: int = 2, 
     cost_R = {g: float("inf") for g in names}
     held_preds: dict[str, dict[int, Prediction]] = {}
     held_r: dict[str, np.ndarray] = {}
+    cur_rR: dict[str, np.ndarray] = {}  # each group's remaining residuals at its best iterate
     for it in range(n_iter + 1):
         if it > 0:
             trial = {}
@@ -223,7 +224,6 @@ def loo_refit(fitres: FitResult, prior_spec: ModelSpec | None, n_iter: int = 2, 
         preds = prob.predict_at([cand_z[g] for g in order])
         if progress is not None:
             progress.tick()
-        cur_rR = dict(cur_rR) if it > 0 else {}
         for g, pg in zip(order, preds):
             rr = prob.residual_from(pg)
             rR, rH = rr[rows_R[g]], rr[rows_H[g]]

@@ -38,7 +38,7 @@ import numpy as np
 from ..checks import value_text
 from ..instruments import instrument_readings
 from ..io import columns_from_result, meta_from_result, write_trial
-from ..model import Config, Mode, TrialPlan, load_config, simulate_trial
+from ..model import Config, Mode, TrialPlan, simulate_trial
 from ..protocol import Protocol, load_protocol, parameter_file_ref
 from .mechanisms import DEFAULT_FREE, MECHANISMS, NONE, ModelSpec, base_spec, parameter_spec, set_values
 from .result import clean, write_json_atomic

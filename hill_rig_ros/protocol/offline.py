@@ -10,7 +10,6 @@ integration tolerance): the model lab's dataset generator uses it. No ROS import
 """
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from ..checks import value_text
