@@ -385,7 +385,8 @@ class Device:
                 "extensions": {
                     "coulomb_friction_N": rig.extensions.coulomb_friction_N,
                     "series_compliance_m_per_N": rig.extensions.series_compliance_m_per_N,
-                    "activation": rig.extensions.activation.value},
+                    "activation": rig.extensions.activation.value,
+                    "activation_length_exponent": rig.extensions.activation_length_exponent},
                 "phase": rig.phase.value,
                 "held": rig.held,
                 "lifted_off": rig.lifted_off,

@@ -28,15 +28,17 @@ class Setup:
     coulomb_friction_N: float
     series_compliance_m_per_N: float
     activation: str
+    activation_length_exponent: float = 0.0  # 1; Eq. 1 unless set
 
     KEYS = ("mode", "load_kg", "length_m", "variant", "coulomb_friction_N",
-            "series_compliance_m_per_N", "activation")
+            "series_compliance_m_per_N", "activation", "activation_length_exponent")
 
     def build(self, config) -> Rig:
         """The core Rig for this set-up (the core validates: ValueError otherwise)."""
         ext = Extensions(coulomb_friction_N=self.coulomb_friction_N,
                          series_compliance_m_per_N=self.series_compliance_m_per_N,
-                         activation=self.activation)
+                         activation=self.activation,
+                         activation_length_exponent=self.activation_length_exponent)
         return Rig(config, self.mode,
                    load_kg=None if self.mode == Mode.ISOMETRIC.value else self.load_kg,
                    length_m=None if self.length_m == 0.0 else self.length_m,

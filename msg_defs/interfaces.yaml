@@ -182,6 +182,7 @@ nodes:
       coulomb_friction_N: {type: double,  default: 0.0, unit: N, range: [0.0, 100.0], desc: "model extension: dry friction on the load / reel"}
       series_compliance_m_per_N: {type: double, default: 0.0, unit: m/N, range: [0.0, 0.01], desc: "model extension: wire-and-reel compliance (concentric, quick_release)"}
       activation:         {type: string,  default: zajac, values: [zajac, hatze], desc: "activation dynamics: Eq. 1 (zajac) or length-dependent (hatze)"}
+      activation_length_exponent: {type: double, default: 0.0, unit: "1", range: [-10.0, 10.0], desc: "model extension: Eq. 1 with both time constants scaled by (l_CE/l_CE,opt)^-k, the factor bounded to 0.3-3 (0 = Eq. 1; zajac activation only)"}
       params_file:        {type: string,  default: "", read_only: true, desc: "model parameter file (hill-rig-params/1); empty = config/table2.yaml"}
       transducer_noise_sd_N:    {type: double, default: from params_file, unit: N, read_only: true, range: [0.0, 100.0], desc: "strain-gauge amplifier noise SD"}
       transducer_resolution_N:  {type: double, default: from params_file, unit: N, read_only: true, range: [1.0e-9, 100.0], desc: "ADC step of the force reading"}
@@ -284,7 +285,7 @@ state_keys:
   load_kg: "kg (null in isometric mode)"
   length_m: "MTC (start) length, m"
   variant: "model variant"
-  extensions: "{coulomb_friction_N, series_compliance_m_per_N, activation}"
+  extensions: "{coulomb_friction_N, series_compliance_m_per_N, activation, activation_length_exponent}"
   phase: "clamped | held | resting | free"
   held: "bool"
   lifted_off: "bool"

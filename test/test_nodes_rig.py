@@ -148,6 +148,35 @@ def test_isometric_force_matches_core_simulation_within_resolution(ros):
     assert final["mode"] == "isometric" and final["load_kg"] is None
 
 
+
+def test_length_dependent_activation_set_on_the_rig_is_the_cores(ros):
+    """activation_length_exponent k reaches the model: the isometric force over ROS at a
+    short length (l_CE < l_CE,opt, so Eq. 1 is slowed by (l_CE/l_CE,opt)^-k) equals the
+    core's simulation with the same extension within one ADC step, differs from k = 0 by
+    far more, and the state and the record say which k ran. With Hatze's activation k is
+    refused (the core allows it with Eq. 1 only) and the old value stays."""
+    from hill_rig_ros.model import Extensions
+    cfg = load_config()
+    L = 0.92 * cfg.rig.l_m0_m
+    plan = TrialPlan(stim_on_s=0.1, stim_duration_s=0.3, release_s=None, duration_s=0.5)
+    ref_k = simulate_trial(cfg, "isometric", plan, length_m=L, extensions=Extensions(activation_length_exponent=1.5))
+    ref_0 = simulate_trial(cfg, "isometric", plan, length_m=L)
+    res = cfg.instruments.transducer_resolution_N
+
+    rig = ros.rig(mode="isometric", length_m=L, transducer_noise_sd_N=0.0, activation_length_exponent=1.5,
+                  plan_stim_on_s=0.1, plan_stim_duration_s=0.3, plan_duration_s=0.5)
+    assert rig.state()["extensions"]["activation_length_exponent"] == 1.5
+    col = ros.record()
+    tab, final = run_trial(ros, col)
+    assert np.abs(tab["force_N"] - ref_k.f_mtc_N).max() <= res
+    assert np.abs(ref_k.f_mtc_N - ref_0.f_mtc_N).max() > 100 * res  # the extension does something
+    assert final["extensions"]["activation_length_exponent"] == 1.5
+
+    res_set = _set(rig, activation="hatze")
+    assert not res_set.successful and "activation_length_exponent" in res_set.reason
+    assert rig.get_parameter("activation").value == "zajac"
+    assert rig.get_parameter("activation_length_exponent").value == 1.5
+
 def test_isometric_noisy_force_equals_vectorised_instruments(ros):
     """With noise: the rig's per-sample readings (scalar path, reseeded per trial) are
     exactly what the instruments' vectorised path gives for the trial's true forces and
