@@ -197,3 +197,36 @@ def test_table2_on_the_measured_curves_reproduces_the_papers_statements(curves):
     assert m["rise_time_s"] > 1.5 * d["rise_time_s"] and m["fall_time_s"] > 1.5 * d["fall_time_s"]
     d, m = feats("q1000g_quick_release")
     assert m["start_force_N"] == pytest.approx(27.7, abs=0.1) and d["start_force_N"] < 25.3
+
+
+def test_coincident_abscissas_are_one_point_of_their_mean():
+    from hill_rig_ros.lab.curves_features import _merge_close_abscissas
+    xs, ys = _merge_close_abscissas(np.array([0.0, 1.0, 1.0, 2.0, 2.0 + 1e-9, 3.0]),
+                                    np.array([0.0, 1.0, 3.0, 2.0, 4.0, 3.0]))
+    np.testing.assert_allclose(xs, [0.0, 1.0, 2.0 + 5e-10, 3.0])
+    np.testing.assert_allclose(ys, [0.0, 2.0, 3.0, 3.0])
+    # distinct points (spacing as small as a tenth of the median) are left alone
+    x = np.array([0.0, 1.0, 1.1, 2.0, 3.0])
+    np.testing.assert_array_equal(_merge_close_abscissas(x, x)[0], x)
+
+
+def test_a_curve_with_two_points_2e8_s_apart_is_smoothed():
+    """A curve control whose GCV smoothing once failed (scipy: "the problem is ill-posed"):
+    it is smoothed, and as scipy smooths the same points without the second of the pair
+    (one point of 262 less: within 0.2 % of the peak everywhere), keeping the data's peak."""
+    from scipy.interpolate import make_smoothing_spline
+    from hill_rig_ros.lab.curves_features import _smooth
+    x, y = np.loadtxt(Path(__file__).parent / "data" / "curve_near_duplicate_abscissa.csv",
+                      delimiter=",", comments="#", unpack=True)
+    order = np.argsort(x)
+    x, y = x[order], y[order]
+    k = int(np.argmin(np.diff(x)))
+    assert x[k + 1] - x[k] < 1e-7  # the pair is still in the file
+    f, _ = _smooth(x, y)
+    xr, yr = np.delete(x, k + 1), np.delete(y, k + 1)
+    span = xr[-1] - xr[0]
+    ref = make_smoothing_spline((xr - xr[0]) / span, yr)
+    grid = np.linspace(x.min(), x.max(), 2000)
+    peak = float(np.max(y))
+    assert np.max(np.abs(f(grid) - ref((grid - xr[0]) / span))) <= 0.002 * peak
+    assert abs(float(np.max(f(grid))) - peak) <= 0.02 * peak

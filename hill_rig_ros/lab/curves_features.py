@@ -23,12 +23,30 @@ FEATURE_UNITS = {
 # ---------------------------------------------------------------------------------
 # features
 
+#: Abscissas closer than this fraction of the curve's median spacing are one point (their
+#: mean): a digitized pair 1e-7 of the span apart made the GCV spline's banded Cholesky
+#: fail ("the problem is ill-posed") on a curve control; no digitizer resolves such a gap.
+SAME_ABSCISSA = 1e-3
+
+
+def _merge_close_abscissas(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted (x, y) with runs of abscissas closer than ``SAME_ABSCISSA`` x the median
+    spacing (and exact repeats) replaced by their mean point."""
+    gaps = np.diff(xs)
+    pos = gaps[gaps > 0]
+    tol = SAME_ABSCISSA * float(np.median(pos)) if pos.size else 0.0
+    run = np.concatenate([[0], np.cumsum(gaps > tol)])
+    n = int(run[-1]) + 1
+    if n == xs.size:
+        return xs, ys
+    count = np.bincount(run, minlength=n)
+    return np.bincount(run, xs, n) / count, np.bincount(run, ys, n) / count
+
+
 def _smooth(x, y, lam=None):
     from scipy.interpolate import make_smoothing_spline
     order = np.argsort(x, kind="stable")
-    xs, ys = np.asarray(x, float)[order], np.asarray(y, float)[order]
-    keep = np.concatenate([[True], np.diff(xs) > 0])
-    xs, ys = xs[keep], ys[keep]
+    xs, ys = _merge_close_abscissas(np.asarray(x, float)[order], np.asarray(y, float)[order])
     span = xs[-1] - xs[0]
     spl = make_smoothing_spline((xs - xs[0]) / span, ys, lam=lam)
     return (lambda q: spl((np.asarray(q, float) - xs[0]) / span)), spl
