@@ -322,3 +322,22 @@ def test_a_sign_test_on_few_groups_asks_every_one_to_be_better():
     # from 5 groups on the fixed level applies (2^-5 < 0.05)
     d = decide(_few_loads_evidence(5), _thresholds())
     assert d.cause == "external_damping" and d.checks["external_damping"]["sign_level"] == 0.05
+
+
+def test_tied_groups_drop_out_of_the_sign_test_and_of_its_level():
+    # 8 groups, 4 within their tie width of no gain, 4 better: the test decides on 4 groups,
+    # p = 1/16, and its level is that of 4 groups, not of 8
+    from hill_rig_ros.lab.evidence import gain_statistics
+    from hill_rig_ros.lab.verdict import sign_level
+    ties = {f"load {j}": 0.5 for j in range(8)}
+    gains = {f"load {j}": (1.0 if j < 4 else 0.1 * (j - 5.5)) for j in range(8)}
+    h = gain_statistics(gains, ties)
+    assert (h["sign_better"], h["sign_worse"], h["sign_ties"]) == (4, 0, 4)
+    assert h["sign_p"] == pytest.approx(1 / 16)
+    assert sign_level(h, _thresholds()) == pytest.approx(1 / 16)
+    # 3 better and 5 tied: too few decided groups
+    h = gain_statistics({**gains, "load 3": 0.2}, ties)
+    assert (h["sign_better"], h["sign_ties"]) == (3, 5) and sign_level(h, _thresholds()) == 0.0
+    # 5 better, 3 tied: 2^-5 < 0.05, the fixed level
+    h = gain_statistics({**gains, "load 4": 1.0}, ties)
+    assert h["sign_better"] == 5 and sign_level(h, _thresholds()) == 0.05

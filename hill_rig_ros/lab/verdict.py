@@ -289,11 +289,14 @@ SIGN_MIN_GROUPS = 4
 
 
 def sign_level(h: Mapping, th: Thresholds) -> float:
-    """The sign test's level for these statistics: ``sign_p_max``, except where the counted
-    groups are too few to reach it (one-sided, n groups all better give p = 2^-n; 4 < 1/0.05
-    = 20 < 2^5): there, from SIGN_MIN_GROUPS groups on, the smallest p they can give (every
-    counted group better). Fewer groups than that give no robust gain (level 0)."""
-    n = int(h.get("sign_better", 0)) + int(h.get("sign_worse", 0)) + int(h.get("sign_ties", 0))
+    """The sign test's level for these statistics: ``sign_p_max``, except where the groups
+    the test decides on are too few to reach it (one-sided, n groups all better give
+    p = 2^-n; 4 < 1/0.05 = 20 < 2^5): there, from SIGN_MIN_GROUPS groups on, the smallest p
+    they can give (every one better). Fewer groups than that give no robust gain (level 0).
+    n is the test's own: the better and the worse groups; ties drop out of a sign test, as
+    they do of ``sign_p`` (counting them set 0.05 against the p = 1/16 of 4 better, 0 worse
+    and 4 tied loads, which no outcome of those 4 could reach)."""
+    n = int(h.get("sign_better", 0)) + int(h.get("sign_worse", 0))
     alpha = th.sign_p_max.value
     if 0.5 ** n <= alpha:
         return alpha
