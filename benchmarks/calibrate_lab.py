@@ -15,8 +15,9 @@ a RESULT.json (own cases: ``{"expected": "none", "class": "none"}``), and
 The rules (fixed before looking at any case, one per threshold; never a value for a case):
 
 - ``gain_min`` = GAIN_MARGIN x the largest mean held-out gain of any candidate on the
-  cases without a library mechanism (``none``, fatigue, own nulls: ``NO_MECHANISM``), at
-  least GAIN_FLOOR;
+  recordings without a library mechanism (``none``, fatigue, own nulls: ``NO_MECHANISM``),
+  at least GAIN_FLOOR; ``gain_min_curves`` the same on the curve sets without one (the
+  curve controls of the base model), for datasets of curves only (``verdict.data_kind``);
 - ``floor[figure]`` = FLOOR_MARGIN x the largest in-sample chi^2 of that figure among the
   fits of the true class's model (the base on ``none``; the mechanism where it was refitted
   and fits better than the base model, ``_fits_better_than_base``);
@@ -44,7 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from hill_rig_ros.lab.verdict import THRESHOLDS_FORMAT, Thresholds, decide  # noqa: E402
+from hill_rig_ros.lab.verdict import CURVES, THRESHOLDS_FORMAT, Thresholds, data_kind, decide  # noqa: E402
 
 GAIN_MARGIN = 2.0
 GAIN_FLOOR = 0.02
@@ -122,12 +123,12 @@ def _fits_better_than_base(e: dict) -> bool:
 
 def statistics(cases: list[Case], null_classes=NO_MECHANISM) -> dict:
     """The calibration statistics each rule uses, with the case each value came from."""
-    gains, floors, trend, struct, missing = [], {}, [], [], []
+    gains, curve_gains, floors, trend, struct, missing = [], [], {}, [], [], []
     for c in cases:
         ev = c.evidence
         if c.klass in null_classes:
             g = [ev["candidates"][n]["held_out"]["mean_gain"] for n in ev.get("order", [])]
-            gains.append((max(g) if g else 0.0, c.name))
+            (curve_gains if data_kind(ev) == CURVES else gains).append((max(g) if g else 0.0, c.name))
         rf = _right_fit(c)
         if rf is None:
             if c.klass != "fatigue":
@@ -143,7 +144,7 @@ def statistics(cases: list[Case], null_classes=NO_MECHANISM) -> dict:
             if tests:
                 m = max(int(ns.get("n_tests") or 1), 1)
                 struct.append((min(1.0, min(t["p"] for t in tests.values()) * m), c.name))
-    return {"null_gains": gains, "floors": floors, "trend_p": trend, "structure_p": struct,
+    return {"null_gains": gains, "null_gains_curves": curve_gains, "floors": floors, "trend_p": trend, "structure_p": struct,
             "right_model_not_refitted_or_worse_than_base": missing}
 
 
@@ -154,12 +155,16 @@ def calibrate(cases: list[Case], label: str, null_classes=NO_MECHANISM) -> Thres
     def th(value, unit, rule, on):
         return {"value": float(value), "unit": unit, "rule": rule, "calibrated_on": sorted(set(on)) or ["(none)"]}
 
-    g = max((v for v, _ in st["null_gains"]), default=0.0)
     doc = {"format": THRESHOLDS_FORMAT, "thresholds": {}}
     t = doc["thresholds"]
-    t["gain_min"] = th(GAIN_MARGIN * max(g, GAIN_FLOOR), "ln(held-out cost ratio), mean over groups",
-                       f"{GAIN_MARGIN} x max(largest mean held-out gain on the {'/'.join(null_classes)} cases "
-                       f"({g:.4g}), {GAIN_FLOOR})", [n for _, n in st["null_gains"]])
+    for key, nulls, kind in (("gain_min", st["null_gains"], "recordings of trials"),
+                             ("gain_min_curves", st["null_gains_curves"], "curve sets")):
+        if key == "gain_min_curves" and not nulls:
+            continue  # no curve null here: curves fall back on gain_min (verdict.Thresholds)
+        g = max((v for v, _ in nulls), default=0.0)
+        t[key] = th(GAIN_MARGIN * max(g, GAIN_FLOOR), "ln(held-out cost ratio), mean over groups",
+                    f"{GAIN_MARGIN} x max(largest mean held-out gain on the {'/'.join(null_classes)} {kind} "
+                    f"({g:.4g}), {GAIN_FLOOR})", [n for _, n in nulls])
     t["sign_p_max"] = th(SIGN_P, "1", "fixed test level of the one-sided sign test over groups", ["statistical"])
     pt = min((v for v, _ in st["trend_p"]), default=1.0)
     t["trend_p_max"] = th(min(P_CAP, P_MARGIN * pt), "1",
@@ -294,9 +299,10 @@ def _effort_of(c: Case) -> str:
 
 
 def _print_thresholds(th: Thresholds) -> None:
-    for k in ("gain_min", "sign_p_max", "trend_p_max", "structure_p_max"):
+    for k in ("gain_min", "gain_min_curves", "sign_p_max", "trend_p_max", "structure_p_max"):
         t = getattr(th, k)
-        print(f"  {k:16s} {t.value:.4g}   ({t.rule})")
+        if t is not None:
+            print(f"  {k:16s} {t.value:.4g}   ({t.rule})")
     for f, t in sorted(th.floor.items()):
         print(f"  floor {f:24s} {t.value:.4g}   ({t.rule})")
 

@@ -3,6 +3,7 @@ lab/verdict.py; docs/verdict.md). Every case is built so that the property is kn
 without running the code: no expected number comes from the code's own output."""
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -341,3 +342,39 @@ def test_tied_groups_drop_out_of_the_sign_test_and_of_its_level():
     # 5 better, 3 tied: 2^-5 < 0.05, the fixed level
     h = gain_statistics({**gains, "load 4": 1.0}, ties)
     assert h["sign_better"] == 5 and sign_level(h, _thresholds()) == 0.05
+
+
+def test_a_curve_set_is_judged_with_the_curves_gain_threshold():
+    # the same evidence decided as trials and as curves (figures renamed "curve ..."):
+    # a gain between the two thresholds names the mechanism on the kind whose threshold
+    # it passes only, and a file without gain_min_curves judges curves with gain_min
+    from hill_rig_ros.lab.verdict import CURVES, TRIALS, data_kind
+    ev = _few_loads_evidence(9)
+    g = ev["candidates"]["external_damping"]["held_out"]["mean_gain"]
+    wo = ev["candidates"]["external_damping"]["held_out"]["mean_gain_without_largest"]
+    assert data_kind(ev) == TRIALS
+    cv = copy.deepcopy(ev)
+    rename = {f: f"curve {f.replace('/', '_')}" for f in ev["figures"]}
+    cv["figures"] = {rename[f]: v for f, v in ev["figures"].items()}
+    for c in cv["candidates"].values():
+        c["in_sample_chi2"] = {rename[f]: v for f, v in c["in_sample_chi2"].items()}
+    assert data_kind(cv) == CURVES
+    low, high = 0.5 * min(g, wo), 2.0 * g
+    doc = _thresholds(gain_min=high).as_dict()
+    floor = {rename.get(f, f): t for f, t in doc["floor"].items()}
+    for t in floor.values():
+        t.pop("name")
+    th = _thresholds(gain_min=high)
+    both = Thresholds.from_dict({"format": THRESHOLDS_FORMAT, "thresholds": {
+        **{k: {kk: vv for kk, vv in doc[k].items() if kk != "name"} for k in ("gain_min", "sign_p_max",
+                                                                           "trend_p_max", "structure_p_max")},
+        "gain_min_curves": {"value": low, "unit": "ln", "rule": "test", "calibrated_on": ["test"]},
+        "floor": floor}}, "test")
+    assert decide(ev, th).cause != "external_damping"
+    assert decide(cv, both).cause == "external_damping"
+    assert decide(cv, both).checks["external_damping"]["gain_min"] == low
+    no_curves = Thresholds.from_dict({"format": THRESHOLDS_FORMAT, "thresholds": {
+        **{k: {kk: vv for kk, vv in doc[k].items() if kk != "name"} for k in ("gain_min", "sign_p_max",
+                                                                           "trend_p_max", "structure_p_max")},
+        "floor": floor}}, "test")
+    assert no_curves.gain_min_curves is None and decide(cv, no_curves).cause != "external_damping"

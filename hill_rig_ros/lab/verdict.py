@@ -29,11 +29,17 @@ Three answers:
   another implementation, held-out gains 5.99 against 5.88);
 - otherwise **unexplained**, with the best partial candidate (the largest mean gain).
 
+The gain threshold is the data kind's: ``gain_min_curves`` for a dataset of measured
+curves only (``data_kind``), ``gain_min`` for one with trials. Their nulls differ: a curve
+set has a few held-out groups of a few hundred correlated points each, a recording dozens
+of 1 kHz trials, and one value would be set by the kind whose nulls reach further.
+
 A threshold is a named value with where it was calibrated (``Thresholds.load``:
 config/lab_thresholds.yaml); nothing here is a number chosen for a case.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,11 +49,21 @@ from .evidence import gain_statistics
 from .mechanisms import MECHANISMS
 
 __all__ = ["Threshold", "Thresholds", "Decision", "decide", "THRESHOLDS_FORMAT", "UNEXPLAINED", "NESTS",
-           "SIGN_MIN_GROUPS", "sign_level", "default_thresholds_path"]
+           "SIGN_MIN_GROUPS", "sign_level", "default_thresholds_path", "data_kind", "CURVES", "TRIALS"]
 
 THRESHOLDS_FORMAT = "hill-rig-lab-thresholds/1"
 UNEXPLAINED = "unexplained"
 _SCALARS = ("gain_min", "sign_p_max", "trend_p_max", "structure_p_max")
+#: optional: without it, curves use ``gain_min`` (thresholds files written before it)
+_OPTIONAL = ("gain_min_curves",)
+CURVES, TRIALS = "curves", "trials"
+
+
+def data_kind(ev: Mapping) -> str:
+    """``CURVES`` when every figure of the evidence is a measured curve's observable
+    ("curve <observable>"), else ``TRIALS`` (trials, or trials with curves)."""
+    figs = list(ev.get("figures") or {})
+    return CURVES if figs and all(str(f).startswith("curve ") for f in figs) else TRIALS
 
 #: larger mechanism -> the smaller one it contains (``Mechanism.reduces_to``)
 NESTS = {name: m.reduces_to[0] for name, m in MECHANISMS.items() if m.reduces_to is not None}
@@ -76,10 +92,21 @@ class Thresholds:
     floor: Mapping[str, Threshold]          # per figure: in-sample chi^2 (noise units)
     source: str = ""
     provenance: Mapping = field(default_factory=dict)
+    gain_min_curves: Threshold | None = None  # gain_min of datasets of curves only
+
+    def for_kind(self, kind: str) -> "Thresholds":
+        """These thresholds as ``decide`` applies them to data of ``kind``: for ``CURVES``,
+        ``gain_min`` is ``gain_min_curves`` where there is one."""
+        if kind == CURVES and self.gain_min_curves is not None:
+            return dataclasses.replace(self, gain_min=self.gain_min_curves)
+        return self
 
     def as_dict(self) -> dict:
         """RESULT.json ``thresholds``: each threshold's name, value, rule and cases."""
         out = {k: getattr(self, k).as_dict() for k in _SCALARS}
+        for k in _OPTIONAL:
+            if getattr(self, k) is not None:
+                out[k] = getattr(self, k).as_dict()
         out["floor"] = {k: v.as_dict() for k, v in sorted(self.floor.items())}
         out["source"] = self.source
         out["provenance"] = dict(self.provenance)
@@ -98,9 +125,10 @@ class Thresholds:
         th = doc.get("thresholds")
         if not isinstance(th, Mapping):
             raise bad("thresholds", "missing or not a mapping")
-        unknown = set(th) - set(_SCALARS) - {"floor"}
+        unknown = set(th) - set(_SCALARS) - set(_OPTIONAL) - {"floor"}
         if unknown:
-            raise bad("thresholds", f"unknown key(s) {sorted(unknown)}; allowed: {sorted(_SCALARS) + ['floor']}")
+            raise bad("thresholds", f"unknown key(s) {sorted(unknown)}; "
+                                    f"allowed: {sorted(_SCALARS + _OPTIONAL) + ['floor']}")
 
         def one(key: str, d, where: str) -> Threshold:
             if not isinstance(d, Mapping):
@@ -124,6 +152,7 @@ class Thresholds:
             return Threshold(key, float(v), str(d["unit"]), str(d["rule"]), tuple(cal))
 
         scal = {k: one(k, th.get(k), f"thresholds.{k}") for k in _SCALARS}
+        scal.update({k: one(k, th[k], f"thresholds.{k}") for k in _OPTIONAL if k in th})
         fl = th.get("floor")
         if not isinstance(fl, Mapping) or not fl:
             raise bad("thresholds.floor", "missing, empty or not a mapping of figure -> threshold")
@@ -205,6 +234,7 @@ def decide(ev: Mapping, th: Thresholds, reductions: Mapping[str, str] | None = N
     -> simpler mechanism to name when its extra parameter cannot be told from its reduced
     value (default ``ev['reductions']``)."""
     base = ev["base"]
+    th = th.for_kind(data_kind(ev))
     reductions = dict(ev.get("reductions", {}) if reductions is None else reductions)
     cands = ev["candidates"]
     ns = ev.get("nuisance_structure", {})
@@ -215,7 +245,8 @@ def decide(ev: Mapping, th: Thresholds, reductions: Mapping[str, str] | None = N
         wo = h.get("mean_gain_without_largest")
         ok, why = _floor_check(cands[name]["in_sample_chi2"], th)
         fl = _nuisance_flags(ns.get(name), th)
-        checks[name] = {"mean_gain": h["mean_gain"], "significant": sig, "sign_p": h["sign_p"],
+        checks[name] = {"mean_gain": h["mean_gain"], "gain_min": th.gain_min.value, "significant": sig,
+                        "sign_p": h["sign_p"],
                         "sign_level": sign_level(h, th) if h.get("mean_gain") is not None else None,
                         "mean_gain_without_largest": wo, "robust": rob, "within_floor": ok,
                         "beyond_floor": why, "order_trend": fl["trend"]}
