@@ -3,16 +3,15 @@
 format: hill-rig-lab-thresholds/1
 thresholds:
   gain_min:
-    value: 0.7072725010703328
+    value: 0.7671072995646374
     unit: ln(held-out cost ratio), mean over groups
-    rule: 2.0 x max(largest mean held-out gain on the none/fatigue cases (0.3536),
-      0.02)
+    rule: 2.0 x max(largest mean held-out gain on the none/fatigue recordings of trials
+      (0.3836), 0.02)
     calibrated_on:
     - case_001
     - case_007
     - case_012
     - case_014
-    - own/ctl_none
     - own/own_none_000
     - own/own_none_001
     - own/own_none_002
@@ -49,10 +48,6 @@ thresholds:
     - own/own_none_033
     - own/own_none_034
     - own/own_none_035
-    - own/own_none_036
-    - own/own_none_037
-    - own/own_none_038
-    - own/own_none_039
   sign_p_max:
     value: 0.05
     unit: '1'
@@ -72,6 +67,8 @@ thresholds:
     - case_006
     - case_007
     - case_008
+    - case_009
+    - case_010
     - case_011
     - case_013
     - case_014
@@ -122,10 +119,16 @@ thresholds:
     - own/own_none_033
     - own/own_none_034
     - own/own_none_035
-    - own/own_none_036
-    - own/own_none_037
-    - own/own_none_038
-    - own/own_none_039
+  gain_min_curves:
+    value: 0.2843339232674116
+    unit: ln(held-out cost ratio), mean over groups
+    rule: 2.0 x max(largest mean held-out gain on the none/fatigue curve sets (0.1422),
+      0.02)
+    calibrated_on:
+    - own/ctl1_none
+    - own/ctl2_none
+    - own/ctl3_none
+    - own/ctl4_none
   floor:
     concentric/position:
       value: 34.46539366633478
@@ -140,12 +143,17 @@ thresholds:
       - case_006
       - case_007
       - case_008
+      - case_009
+      - case_010
       - case_011
       - case_013
       - case_014
       - case_015
       - case_016
       - case_017
+      - own/own_activation_length_dependent_000
+      - own/own_coulomb_friction_000
+      - own/own_external_damping_000
       - own/own_none_000
       - own/own_none_001
       - own/own_none_002
@@ -182,49 +190,115 @@ thresholds:
       - own/own_none_033
       - own/own_none_034
       - own/own_none_035
-      - own/own_none_036
-      - own/own_none_037
-      - own/own_none_038
-      - own/own_none_039
+      - own/own_parallel_damping_000
+      - own/own_serial_damping_constant_000
+      - own/own_serial_damping_force_dependent_000
+      - own/own_series_compliance_000
     curve force_time:
-      value: 203.10805727856
+      value: 579.9041789263723
       unit: chi^2 per residual (noise units), in sample
-      rule: 1.5 x the largest in-sample chi^2 of a right-model fit (135.4)
+      rule: 1.5 x the largest in-sample chi^2 of a right-model fit (386.6)
       calibrated_on:
-      - own/ctl_activation_length_dependent
-      - own/ctl_coulomb_friction
-      - own/ctl_external_damping
-      - own/ctl_none
-      - own/ctl_parallel_damping
-      - own/ctl_serial_damping_constant
-      - own/ctl_serial_damping_force_dependent
-      - own/ctl_series_compliance
+      - own/ctl1_coulomb_friction
+      - own/ctl1_external_damping
+      - own/ctl1_none
+      - own/ctl1_parallel_damping
+      - own/ctl1_serial_damping_constant
+      - own/ctl1_serial_damping_force_dependent
+      - own/ctl1_series_compliance
+      - own/ctl2_activation_length_dependent
+      - own/ctl2_external_damping
+      - own/ctl2_none
+      - own/ctl2_parallel_damping
+      - own/ctl2_serial_damping_constant
+      - own/ctl2_serial_damping_force_dependent
+      - own/ctl2_series_compliance
+      - own/ctl3_activation_length_dependent
+      - own/ctl3_coulomb_friction
+      - own/ctl3_external_damping
+      - own/ctl3_none
+      - own/ctl3_parallel_damping
+      - own/ctl3_serial_damping_constant
+      - own/ctl3_serial_damping_force_dependent
+      - own/ctl3_series_compliance
+      - own/ctl4_activation_length_dependent
+      - own/ctl4_coulomb_friction
+      - own/ctl4_external_damping
+      - own/ctl4_none
+      - own/ctl4_parallel_damping
+      - own/ctl4_serial_damping_constant
+      - own/ctl4_serial_damping_force_dependent
+      - own/ctl4_series_compliance
     curve force_velocity:
-      value: 70257.40010628982
+      value: 443302.5503495861
       unit: chi^2 per residual (noise units), in sample
-      rule: 1.5 x the largest in-sample chi^2 of a right-model fit (4.684e+04)
+      rule: 1.5 x the largest in-sample chi^2 of a right-model fit (2.955e+05)
       calibrated_on:
-      - own/ctl_activation_length_dependent
-      - own/ctl_coulomb_friction
-      - own/ctl_external_damping
-      - own/ctl_none
-      - own/ctl_parallel_damping
-      - own/ctl_serial_damping_constant
-      - own/ctl_serial_damping_force_dependent
-      - own/ctl_series_compliance
+      - own/ctl1_coulomb_friction
+      - own/ctl1_external_damping
+      - own/ctl1_none
+      - own/ctl1_parallel_damping
+      - own/ctl1_serial_damping_constant
+      - own/ctl1_serial_damping_force_dependent
+      - own/ctl1_series_compliance
+      - own/ctl2_activation_length_dependent
+      - own/ctl2_external_damping
+      - own/ctl2_none
+      - own/ctl2_parallel_damping
+      - own/ctl2_serial_damping_constant
+      - own/ctl2_serial_damping_force_dependent
+      - own/ctl2_series_compliance
+      - own/ctl3_activation_length_dependent
+      - own/ctl3_coulomb_friction
+      - own/ctl3_external_damping
+      - own/ctl3_none
+      - own/ctl3_parallel_damping
+      - own/ctl3_serial_damping_constant
+      - own/ctl3_serial_damping_force_dependent
+      - own/ctl3_series_compliance
+      - own/ctl4_activation_length_dependent
+      - own/ctl4_coulomb_friction
+      - own/ctl4_external_damping
+      - own/ctl4_none
+      - own/ctl4_parallel_damping
+      - own/ctl4_serial_damping_constant
+      - own/ctl4_serial_damping_force_dependent
+      - own/ctl4_series_compliance
     curve velocity_time:
-      value: 641.241982241005
+      value: 956.2551765972773
       unit: chi^2 per residual (noise units), in sample
-      rule: 1.5 x the largest in-sample chi^2 of a right-model fit (427.5)
+      rule: 1.5 x the largest in-sample chi^2 of a right-model fit (637.5)
       calibrated_on:
-      - own/ctl_activation_length_dependent
-      - own/ctl_coulomb_friction
-      - own/ctl_external_damping
-      - own/ctl_none
-      - own/ctl_parallel_damping
-      - own/ctl_serial_damping_constant
-      - own/ctl_serial_damping_force_dependent
-      - own/ctl_series_compliance
+      - own/ctl1_coulomb_friction
+      - own/ctl1_external_damping
+      - own/ctl1_none
+      - own/ctl1_parallel_damping
+      - own/ctl1_serial_damping_constant
+      - own/ctl1_serial_damping_force_dependent
+      - own/ctl1_series_compliance
+      - own/ctl2_activation_length_dependent
+      - own/ctl2_external_damping
+      - own/ctl2_none
+      - own/ctl2_parallel_damping
+      - own/ctl2_serial_damping_constant
+      - own/ctl2_serial_damping_force_dependent
+      - own/ctl2_series_compliance
+      - own/ctl3_activation_length_dependent
+      - own/ctl3_coulomb_friction
+      - own/ctl3_external_damping
+      - own/ctl3_none
+      - own/ctl3_parallel_damping
+      - own/ctl3_serial_damping_constant
+      - own/ctl3_serial_damping_force_dependent
+      - own/ctl3_series_compliance
+      - own/ctl4_activation_length_dependent
+      - own/ctl4_coulomb_friction
+      - own/ctl4_external_damping
+      - own/ctl4_none
+      - own/ctl4_parallel_damping
+      - own/ctl4_serial_damping_constant
+      - own/ctl4_serial_damping_force_dependent
+      - own/ctl4_series_compliance
     isometric/force:
       value: 4.816598489131602
       unit: chi^2 per residual (noise units), in sample
@@ -238,12 +312,17 @@ thresholds:
       - case_006
       - case_007
       - case_008
+      - case_009
+      - case_010
       - case_011
       - case_013
       - case_014
       - case_015
       - case_016
       - case_017
+      - own/own_activation_length_dependent_000
+      - own/own_coulomb_friction_000
+      - own/own_external_damping_000
       - own/own_none_000
       - own/own_none_001
       - own/own_none_002
@@ -280,10 +359,10 @@ thresholds:
       - own/own_none_033
       - own/own_none_034
       - own/own_none_035
-      - own/own_none_036
-      - own/own_none_037
-      - own/own_none_038
-      - own/own_none_039
+      - own/own_parallel_damping_000
+      - own/own_serial_damping_constant_000
+      - own/own_serial_damping_force_dependent_000
+      - own/own_series_compliance_000
     quick_release/position:
       value: 17264.168813980283
       unit: chi^2 per residual (noise units), in sample
@@ -297,12 +376,17 @@ thresholds:
       - case_006
       - case_007
       - case_008
+      - case_009
+      - case_010
       - case_011
       - case_013
       - case_014
       - case_015
       - case_016
       - case_017
+      - own/own_activation_length_dependent_000
+      - own/own_coulomb_friction_000
+      - own/own_external_damping_000
       - own/own_none_000
       - own/own_none_001
       - own/own_none_002
@@ -339,10 +423,10 @@ thresholds:
       - own/own_none_033
       - own/own_none_034
       - own/own_none_035
-      - own/own_none_036
-      - own/own_none_037
-      - own/own_none_038
-      - own/own_none_039
+      - own/own_parallel_damping_000
+      - own/own_serial_damping_constant_000
+      - own/own_serial_damping_force_dependent_000
+      - own/own_series_compliance_000
 provenance:
   label: whole set
   cases:
@@ -400,18 +484,45 @@ provenance:
   - own/own_none_033
   - own/own_none_034
   - own/own_none_035
-  - own/own_none_036
-  - own/own_none_037
-  - own/own_none_038
-  - own/own_none_039
-  - own/ctl_activation_length_dependent
-  - own/ctl_coulomb_friction
-  - own/ctl_external_damping
-  - own/ctl_none
-  - own/ctl_parallel_damping
-  - own/ctl_serial_damping_constant
-  - own/ctl_serial_damping_force_dependent
-  - own/ctl_series_compliance
+  - own/own_activation_length_dependent_000
+  - own/own_coulomb_friction_000
+  - own/own_external_damping_000
+  - own/own_parallel_damping_000
+  - own/own_serial_damping_constant_000
+  - own/own_serial_damping_force_dependent_000
+  - own/own_series_compliance_000
+  - own/ctl1_activation_length_dependent
+  - own/ctl1_coulomb_friction
+  - own/ctl1_external_damping
+  - own/ctl1_none
+  - own/ctl1_parallel_damping
+  - own/ctl1_serial_damping_constant
+  - own/ctl1_serial_damping_force_dependent
+  - own/ctl1_series_compliance
+  - own/ctl2_activation_length_dependent
+  - own/ctl2_coulomb_friction
+  - own/ctl2_external_damping
+  - own/ctl2_none
+  - own/ctl2_parallel_damping
+  - own/ctl2_serial_damping_constant
+  - own/ctl2_serial_damping_force_dependent
+  - own/ctl2_series_compliance
+  - own/ctl3_activation_length_dependent
+  - own/ctl3_coulomb_friction
+  - own/ctl3_external_damping
+  - own/ctl3_none
+  - own/ctl3_parallel_damping
+  - own/ctl3_serial_damping_constant
+  - own/ctl3_serial_damping_force_dependent
+  - own/ctl3_series_compliance
+  - own/ctl4_activation_length_dependent
+  - own/ctl4_coulomb_friction
+  - own/ctl4_external_damping
+  - own/ctl4_none
+  - own/ctl4_parallel_damping
+  - own/ctl4_serial_damping_constant
+  - own/ctl4_serial_damping_force_dependent
+  - own/ctl4_series_compliance
   statistics:
     null_gains:
     - - -0.09726943216523232
@@ -420,19 +531,19 @@ provenance:
       - case_007
     - - 0.08761598604298286
       - case_012
-    - - -0.054053161281241435
+    - - 0.10309425052794331
       - case_014
-    - - -0.0010750080968506524
+    - - -0.0010697385977817434
       - own/own_none_000
-    - - 0.01883171644160464
+    - - 0.022514587736530034
       - own/own_none_001
-    - - 0.043357788577881286
+    - - 0.0469242692189079
       - own/own_none_002
     - - -0.005578822385986171
       - own/own_none_003
     - - 0.003458929661620894
       - own/own_none_004
-    - - -0.0958457665193452
+    - - 0.2641900952569164
       - own/own_none_005
     - - -0.00032369143913662027
       - own/own_none_006
@@ -442,7 +553,7 @@ provenance:
       - own/own_none_008
     - - 0.08111078346569399
       - own/own_none_009
-    - - -0.007839834987968914
+    - - -0.002476014101144759
       - own/own_none_010
     - - -0.05080989131605118
       - own/own_none_011
@@ -450,27 +561,27 @@ provenance:
       - own/own_none_012
     - - 0.1531363970483405
       - own/own_none_013
-    - - -0.019789177697330795
+    - - -0.01379808306106373
       - own/own_none_014
-    - - 0.1016971821839917
+    - - 0.09201189708030012
       - own/own_none_015
-    - - -0.0062502152723066745
+    - - 0.003642019391634594
       - own/own_none_016
-    - - -0.0024204651337117853
+    - - -0.0033421482893259483
       - own/own_none_017
     - - -0.005229807296895054
       - own/own_none_018
-    - - 0.1625422457058248
+    - - 0.15916560618828382
       - own/own_none_019
     - - 0.12535813431634166
       - own/own_none_020
     - - 0.06177353324040119
       - own/own_none_021
-    - - -4.381087964672686e-05
+    - - -0.002046223312329616
       - own/own_none_022
     - - 0.07440476247610697
       - own/own_none_023
-    - - -0.006894338353218806
+    - - 0.036292610944004496
       - own/own_none_024
     - - 0.07639867481283913
       - own/own_none_025
@@ -480,30 +591,29 @@ provenance:
       - own/own_none_027
     - - -0.035575930285257525
       - own/own_none_028
-    - - 0.18704800906149582
+    - - 0.3835536497823187
       - own/own_none_029
-    - - 0.009444189449307966
+    - - 0.016039669476465748
       - own/own_none_030
     - - 0.07956034318670098
       - own/own_none_031
-    - - -0.032634482700796046
+    - - -0.022343691425373353
       - own/own_none_032
     - - 0.06497347803021257
       - own/own_none_033
-    - - 0.09462049550567321
+    - - 0.07375388861021563
       - own/own_none_034
-    - - 0.11114133156967797
+    - - 0.00890893793675383
       - own/own_none_035
-    - - 0.07669204598759082
-      - own/own_none_036
-    - - 0.3536362505351664
-      - own/own_none_037
-    - - 0.03586991897491554
-      - own/own_none_038
-    - - 0.06056143905366681
-      - own/own_none_039
-    - - 0.00043138431085749463
-      - own/ctl_none
+    null_gains_curves:
+    - - 0.02592903620248196
+      - own/ctl1_none
+    - - 0.06462561948177234
+      - own/ctl2_none
+    - - 0.1421669616337058
+      - own/ctl3_none
+    - - -0.008006338592158001
+      - own/ctl4_none
     floors:
       concentric/position:
       - - 22.976929110889856
@@ -522,6 +632,10 @@ provenance:
         - case_007
       - - 1.4572639311504283
         - case_008
+      - - 0.9255570847906908
+        - case_009
+      - - 2.022707001615008
+        - case_010
       - - 4.537498737166325
         - case_011
       - - 3.7454286074918057
@@ -604,16 +718,22 @@ provenance:
         - own/own_none_033
       - - 0.9326543394649462
         - own/own_none_034
-      - - 0.993680349938555
+      - - 0.9859739408005048
         - own/own_none_035
-      - - 1.0184320588220046
-        - own/own_none_036
-      - - 0.9159943929768721
-        - own/own_none_037
-      - - 1.014757084575996
-        - own/own_none_038
-      - - 0.9245850808482928
-        - own/own_none_039
+      - - 2.1506184648726974
+        - own/own_activation_length_dependent_000
+      - - 0.9219907815383034
+        - own/own_coulomb_friction_000
+      - - 1.0311955059633133
+        - own/own_external_damping_000
+      - - 1.1993711125037296
+        - own/own_parallel_damping_000
+      - - 0.9542061941241982
+        - own/own_serial_damping_constant_000
+      - - 0.9988530896777544
+        - own/own_serial_damping_force_dependent_000
+      - - 0.9870689606750511
+        - own/own_series_compliance_000
       isometric/force:
       - - 1.9241301462233662
         - case_000
@@ -631,6 +751,10 @@ provenance:
         - case_007
       - - 1.3621304743380178
         - case_008
+      - - 2.377199466506022
+        - case_009
+      - - 1.2610424650289838
+        - case_010
       - - 1.035220271115232
         - case_011
       - - 1.4303473550473365
@@ -713,16 +837,22 @@ provenance:
         - own/own_none_033
       - - 0.927331057307121
         - own/own_none_034
-      - - 0.955602115952234
+      - - 0.9660416903926495
         - own/own_none_035
-      - - 0.9596734587650567
-        - own/own_none_036
-      - - 0.9251980322561276
-        - own/own_none_037
-      - - 1.0140290629944102
-        - own/own_none_038
-      - - 0.8569095126871327
-        - own/own_none_039
+      - - 1.1182441599599668
+        - own/own_activation_length_dependent_000
+      - - 0.990678353759441
+        - own/own_coulomb_friction_000
+      - - 0.9747140895530559
+        - own/own_external_damping_000
+      - - 0.9019958513965983
+        - own/own_parallel_damping_000
+      - - 0.9331295712192131
+        - own/own_serial_damping_constant_000
+      - - 0.8862464256871403
+        - own/own_serial_damping_force_dependent_000
+      - - 0.9701037021646952
+        - own/own_series_compliance_000
       quick_release/position:
       - - 294.08751283765815
         - case_000
@@ -740,6 +870,10 @@ provenance:
         - case_007
       - - 2.215691107701608
         - case_008
+      - - 1.497520616923835
+        - case_009
+      - - 55.15685710005102
+        - case_010
       - - 11509.445875986856
         - case_011
       - - 3.2068824333240897
@@ -822,67 +956,205 @@ provenance:
         - own/own_none_033
       - - 0.9764131927946181
         - own/own_none_034
-      - - 1.0434834278393048
+      - - 1.0398256939854773
         - own/own_none_035
-      - - 0.9513174725238238
-        - own/own_none_036
-      - - 0.9171016653697892
-        - own/own_none_037
-      - - 1.139805487058916
-        - own/own_none_038
-      - - 1.0196828919694547
-        - own/own_none_039
+      - - 1.0051995487726113
+        - own/own_activation_length_dependent_000
+      - - 1.0543906634321747
+        - own/own_coulomb_friction_000
+      - - 0.9718378360275441
+        - own/own_external_damping_000
+      - - 3.43586730391449
+        - own/own_parallel_damping_000
+      - - 1.0544153336561173
+        - own/own_serial_damping_constant_000
+      - - 1.0625137991944098
+        - own/own_serial_damping_force_dependent_000
+      - - 1.0294348661887331
+        - own/own_series_compliance_000
       curve force_time:
-      - - 38.08338196605758
-        - own/ctl_activation_length_dependent
       - - 94.6585531688548
-        - own/ctl_coulomb_friction
+        - own/ctl1_coulomb_friction
       - - 91.59380290088068
-        - own/ctl_external_damping
+        - own/ctl1_external_damping
       - - 134.3922200018025
-        - own/ctl_none
+        - own/ctl1_none
       - - 53.06250711505683
-        - own/ctl_parallel_damping
+        - own/ctl1_parallel_damping
       - - 50.07616805821381
-        - own/ctl_serial_damping_constant
+        - own/ctl1_serial_damping_constant
       - - 40.88786009949644
-        - own/ctl_serial_damping_force_dependent
+        - own/ctl1_serial_damping_force_dependent
       - - 135.40537151904002
-        - own/ctl_series_compliance
+        - own/ctl1_series_compliance
+      - - 174.42301883437798
+        - own/ctl2_activation_length_dependent
+      - - 197.0334479652915
+        - own/ctl2_external_damping
+      - - 148.35815797923473
+        - own/ctl2_none
+      - - 53.85904451369382
+        - own/ctl2_parallel_damping
+      - - 54.07850773387858
+        - own/ctl2_serial_damping_constant
+      - - 33.12805583200625
+        - own/ctl2_serial_damping_force_dependent
+      - - 95.6107919593348
+        - own/ctl2_series_compliance
+      - - 386.6027859509149
+        - own/ctl3_activation_length_dependent
+      - - 164.05059094294373
+        - own/ctl3_coulomb_friction
+      - - 89.00415501748444
+        - own/ctl3_external_damping
+      - - 244.06322106438154
+        - own/ctl3_none
+      - - 61.58099316924977
+        - own/ctl3_parallel_damping
+      - - 9.011319763516154
+        - own/ctl3_serial_damping_constant
+      - - 26.481547348066815
+        - own/ctl3_serial_damping_force_dependent
+      - - 159.6415366935553
+        - own/ctl3_series_compliance
+      - - 164.80141398109876
+        - own/ctl4_activation_length_dependent
+      - - 135.96698370637137
+        - own/ctl4_coulomb_friction
+      - - 111.25391234690883
+        - own/ctl4_external_damping
+      - - 173.70249395827747
+        - own/ctl4_none
+      - - 54.56660406725608
+        - own/ctl4_parallel_damping
+      - - 10.614310919782067
+        - own/ctl4_serial_damping_constant
+      - - 27.575816188336237
+        - own/ctl4_serial_damping_force_dependent
+      - - 183.79076010820066
+        - own/ctl4_series_compliance
       curve force_velocity:
-      - - 7151.595500319386
-        - own/ctl_activation_length_dependent
       - - 4186.839252007121
-        - own/ctl_coulomb_friction
+        - own/ctl1_coulomb_friction
       - - 8490.457487846748
-        - own/ctl_external_damping
+        - own/ctl1_external_damping
       - - 13878.947786235309
-        - own/ctl_none
+        - own/ctl1_none
       - - 46838.266737526545
-        - own/ctl_parallel_damping
+        - own/ctl1_parallel_damping
       - - 82.06040360715207
-        - own/ctl_serial_damping_constant
+        - own/ctl1_serial_damping_constant
       - - 27.122947136576727
-        - own/ctl_serial_damping_force_dependent
+        - own/ctl1_serial_damping_force_dependent
       - - 15145.692019587366
-        - own/ctl_series_compliance
+        - own/ctl1_series_compliance
+      - - 138981.72449860277
+        - own/ctl2_activation_length_dependent
+      - - 682.4206666572481
+        - own/ctl2_external_damping
+      - - 104217.93137925903
+        - own/ctl2_none
+      - - 154799.18232530402
+        - own/ctl2_parallel_damping
+      - - 46847.309703989056
+        - own/ctl2_serial_damping_constant
+      - - 4.11209300834605
+        - own/ctl2_serial_damping_force_dependent
+      - - 174022.84991090852
+        - own/ctl2_series_compliance
+      - - 295535.03356639075
+        - own/ctl3_activation_length_dependent
+      - - 37524.09196610423
+        - own/ctl3_coulomb_friction
+      - - 13569.45391622739
+        - own/ctl3_external_damping
+      - - 8615.879044358218
+        - own/ctl3_none
+      - - 204068.1182604653
+        - own/ctl3_parallel_damping
+      - - 58.86814096730707
+        - own/ctl3_serial_damping_constant
+      - - 7.051578554633011
+        - own/ctl3_serial_damping_force_dependent
+      - - 51342.76993869254
+        - own/ctl3_series_compliance
+      - - 71862.2080417946
+        - own/ctl4_activation_length_dependent
+      - - 6066.4398916033215
+        - own/ctl4_coulomb_friction
+      - - 2215.1930612056717
+        - own/ctl4_external_damping
+      - - 56858.056259484416
+        - own/ctl4_none
+      - - 90051.01680442879
+        - own/ctl4_parallel_damping
+      - - 50501.81289996343
+        - own/ctl4_serial_damping_constant
+      - - 1.8483820840304392
+        - own/ctl4_serial_damping_force_dependent
+      - - 68041.57874957257
+        - own/ctl4_series_compliance
       curve velocity_time:
-      - - 158.5477226847404
-        - own/ctl_activation_length_dependent
       - - 121.82196849518988
-        - own/ctl_coulomb_friction
+        - own/ctl1_coulomb_friction
       - - 65.54179278488301
-        - own/ctl_external_damping
+        - own/ctl1_external_damping
       - - 101.57592508689278
-        - own/ctl_none
+        - own/ctl1_none
       - - 427.49465482733666
-        - own/ctl_parallel_damping
+        - own/ctl1_parallel_damping
       - - 167.4362859632159
-        - own/ctl_serial_damping_constant
+        - own/ctl1_serial_damping_constant
       - - 114.05852439898098
-        - own/ctl_serial_damping_force_dependent
+        - own/ctl1_serial_damping_force_dependent
       - - 263.9383374304356
-        - own/ctl_series_compliance
+        - own/ctl1_series_compliance
+      - - 92.13070623639047
+        - own/ctl2_activation_length_dependent
+      - - 168.3051828436984
+        - own/ctl2_external_damping
+      - - 84.55323803335052
+        - own/ctl2_none
+      - - 101.43781613526585
+        - own/ctl2_parallel_damping
+      - - 48.398928702165634
+        - own/ctl2_serial_damping_constant
+      - - 228.4839465018588
+        - own/ctl2_serial_damping_force_dependent
+      - - 157.1975989641207
+        - own/ctl2_series_compliance
+      - - 149.51761301487832
+        - own/ctl3_activation_length_dependent
+      - - 178.28120272552073
+        - own/ctl3_coulomb_friction
+      - - 64.1780391040019
+        - own/ctl3_external_damping
+      - - 162.56524778049058
+        - own/ctl3_none
+      - - 91.43681972103805
+        - own/ctl3_parallel_damping
+      - - 429.20229372430015
+        - own/ctl3_serial_damping_constant
+      - - 637.5034510648516
+        - own/ctl3_serial_damping_force_dependent
+      - - 0.47768314326768174
+        - own/ctl3_series_compliance
+      - - 105.77444656062477
+        - own/ctl4_activation_length_dependent
+      - - 106.6909858694003
+        - own/ctl4_coulomb_friction
+      - - 79.43587265511334
+        - own/ctl4_external_damping
+      - - 155.67276268584888
+        - own/ctl4_none
+      - - 100.65108937764806
+        - own/ctl4_parallel_damping
+      - - 502.8891421273374
+        - own/ctl4_serial_damping_constant
+      - - 526.5692004666877
+        - own/ctl4_serial_damping_force_dependent
+      - - 4.981538601144647
+        - own/ctl4_series_compliance
     trend_p:
     - - 2.2649218351500153e-07
       - case_000
@@ -900,6 +1172,10 @@ provenance:
       - case_007
     - - 0.03882972565372178
       - case_008
+    - - 0.5288643386966563
+      - case_009
+    - - 0.012389010906296936
+      - case_010
     - - 0.17403664580827982
       - case_011
     - - 0.0878351605162948
@@ -989,24 +1265,18 @@ provenance:
       - own/own_none_034
     - - 0.7833333333333333
       - own/own_none_035
-    - - 0.95
-      - own/own_none_036
-    - - 0.7833333333333333
-      - own/own_none_037
-    - - 0.35
-      - own/own_none_038
-    - - 0.7833333333333333
-      - own/own_none_039
     right_model_not_refitted_or_worse_than_base:
-    - case_009
-    - case_010
+    - own/ctl1_activation_length_dependent
+    - own/ctl2_coulomb_friction
   effort:
   - fast
   - quick
-  date_utc: '2026-12-22T14:09:49Z'
-  commit: 11efa68
-  command: python3 benchmarks/calibrate_lab.py /work/calibE/fast /work/calibE/own_fast
-    /work/calibE/ctl_quick --truths /work/calibD/calib7001 --recompute --write config/lab_thresholds.yaml
+  date_utc: '2026-12-25T00:49:05Z'
+  commit: b3ff2da
+  command: python3 benchmarks/calibrate_lab.py /work/calib/runs/fast /work/calib/runs/own_fast
+    /work/calib/runs/own_mech_fast /work/calib/runs/ctl1_quick /work/calib/runs/ctl2_quick
+    /work/calib/runs/ctl3_quick /work/calib/runs/ctl4_quick --truths /work/calib/calib7001
+    --write config/lab_thresholds.yaml
   halves:
     a:
     - case_009
@@ -1014,44 +1284,17 @@ provenance:
     - case_000
     - case_001
     - case_007
-    - own/ctl_activation_length_dependent
-    - own/ctl_coulomb_friction
-    - own/ctl_external_damping
-    - own/ctl_none
-    - own/own_none_001
-    - own/own_none_003
-    - own/own_none_005
-    - own/own_none_007
-    - own/own_none_009
-    - own/own_none_011
-    - own/own_none_013
-    - own/own_none_015
-    - own/own_none_017
-    - own/own_none_019
-    - own/own_none_021
-    - own/own_none_023
-    - own/own_none_025
-    - own/own_none_027
-    - own/own_none_029
-    - own/own_none_031
-    - own/own_none_033
-    - own/own_none_035
-    - own/own_none_037
-    - own/own_none_039
-    - own/ctl_parallel_damping
-    - own/ctl_serial_damping_constant
-    - own/ctl_serial_damping_force_dependent
-    - own/ctl_series_compliance
-    - case_008
-    - case_013
-    - case_002
-    - case_006
-    b:
-    - case_010
-    - case_016
-    - case_004
-    - case_012
-    - case_014
+    - own/ctl1_activation_length_dependent
+    - own/ctl3_activation_length_dependent
+    - own/own_activation_length_dependent_000
+    - own/ctl1_coulomb_friction
+    - own/ctl3_coulomb_friction
+    - own/own_coulomb_friction_000
+    - own/ctl1_external_damping
+    - own/ctl3_external_damping
+    - own/own_external_damping_000
+    - own/ctl1_none
+    - own/ctl3_none
     - own/own_none_000
     - own/own_none_002
     - own/own_none_004
@@ -1070,34 +1313,88 @@ provenance:
     - own/own_none_030
     - own/own_none_032
     - own/own_none_034
-    - own/own_none_036
-    - own/own_none_038
+    - own/ctl1_parallel_damping
+    - own/ctl3_parallel_damping
+    - own/own_parallel_damping_000
+    - own/ctl1_serial_damping_constant
+    - own/ctl3_serial_damping_constant
+    - own/own_serial_damping_constant_000
+    - own/ctl1_serial_damping_force_dependent
+    - own/ctl3_serial_damping_force_dependent
+    - own/own_serial_damping_force_dependent_000
+    - own/ctl1_series_compliance
+    - own/ctl3_series_compliance
+    - own/own_series_compliance_000
+    - case_008
+    - case_013
+    - case_002
+    - case_006
+    b:
+    - case_010
+    - case_016
+    - case_004
+    - case_012
+    - case_014
+    - own/ctl2_activation_length_dependent
+    - own/ctl4_activation_length_dependent
+    - own/ctl2_coulomb_friction
+    - own/ctl4_coulomb_friction
+    - own/ctl2_external_damping
+    - own/ctl4_external_damping
+    - own/ctl2_none
+    - own/ctl4_none
+    - own/own_none_001
+    - own/own_none_003
+    - own/own_none_005
+    - own/own_none_007
+    - own/own_none_009
+    - own/own_none_011
+    - own/own_none_013
+    - own/own_none_015
+    - own/own_none_017
+    - own/own_none_019
+    - own/own_none_021
+    - own/own_none_023
+    - own/own_none_025
+    - own/own_none_027
+    - own/own_none_029
+    - own/own_none_031
+    - own/own_none_033
+    - own/own_none_035
+    - own/ctl2_parallel_damping
+    - own/ctl4_parallel_damping
+    - own/ctl2_serial_damping_constant
+    - own/ctl4_serial_damping_constant
+    - own/ctl2_serial_damping_force_dependent
+    - own/ctl4_serial_damping_force_dependent
+    - own/ctl2_series_compliance
+    - own/ctl4_series_compliance
     - case_017
     - case_015
     - case_005
     - case_011
   checks:
     a->b:
-      right: 25
-      n: 29
+      right: 37
+      n: 43
       wrong_named: 0
       false_alarms: 0
       n_null: 21
       ool_recall: 1
       n_ool: 1
     b->a:
-      right: 26
-      n: 37
+      right: 41
+      n: 50
       wrong_named: 0
       false_alarms: 1
-      n_null: 22
+      n_null: 21
       ool_recall: 1
       n_ool: 1
     whole (in sample):
-      right: 58
-      n: 66
+      right: 82
+      n: 93
       wrong_named: 0
       false_alarms: 0
-      n_null: 43
+      n_null: 42
       ool_recall: 2
       n_ool: 2
