@@ -26,7 +26,7 @@ from .device_api import Outputs, Setup
 from .device_pacer import Pacer
 from .instruments import InstrumentSet
 from .model import Mode, Rig
-from .protocol import noise_seed_for, parameter_file_ref, plan_dict
+from .protocol import extensions_dict, noise_seed_for, parameter_file_ref, plan_dict
 
 __all__ = ["Device", "ROW_COLUMNS", "STATE_ROW_COLUMNS"]
 
@@ -382,11 +382,7 @@ class Device:
                 "load_kg": rig.load_kg,
                 "length_m": rig.length_m,
                 "variant": rig.variant.value,
-                "extensions": {
-                    "coulomb_friction_N": rig.extensions.coulomb_friction_N,
-                    "series_compliance_m_per_N": rig.extensions.series_compliance_m_per_N,
-                    "activation": rig.extensions.activation.value,
-                    "activation_length_exponent": rig.extensions.activation_length_exponent},
+                "extensions": extensions_dict(rig.extensions),
                 "phase": rig.phase.value,
                 "held": rig.held,
                 "lifted_off": rig.lifted_off,

@@ -28,13 +28,15 @@ ACTIVATION_LENGTH_FACTOR_BOUNDS = (0.3, 3.0)
 @jit
 def activation_length_factor(l_ce, l_opt, k):
     """Length-dependent activation (Hatze 1977's dq/dt(l_CE, q), in its simplest form): the
-    factor (l_CE/l_CE,opt)^-k on both time constants of Eq. 1, bounded to [0.3, 3]; k > 0
-    makes activation and deactivation faster at longer CE lengths, k = 0 is Eq. 1."""
+    factor (l_CE/l_CE,opt)^-k on both time constants of Eq. 1, bounded to
+    ACTIVATION_LENGTH_FACTOR_BOUNDS; k > 0 makes activation and deactivation faster at
+    longer CE lengths, k = 0 is Eq. 1."""
+    lo, hi = ACTIVATION_LENGTH_FACTOR_BOUNDS
     f = (l_ce / l_opt) ** (-k)
-    if f < 0.3:
-        return 0.3
-    if f > 3.0:
-        return 3.0
+    if f < lo:
+        return lo
+    if f > hi:
+        return hi
     return f
 
 
