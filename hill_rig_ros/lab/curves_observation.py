@@ -104,6 +104,12 @@ class LabCurve(ConditionFields):
         """The compared measured value: velocity (m/s) or force (N)."""
         return (self.x if self.observable == "force_velocity" else self.y)[self.residual_index]
 
+    @property
+    def prediction_samples(self) -> None:
+        """None: ``model_minus_data`` interpolates the whole prediction (velocity, force,
+        lift-off)."""
+        return None
+
     def model_minus_data(self, pred) -> np.ndarray:
         """Model minus measurement at the fitted points, in the curve's unit (m/s or N);
         NaN where the model has no value (e.g. lift-off too late for the record)."""

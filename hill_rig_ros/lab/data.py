@@ -185,6 +185,11 @@ class LabTrial(ConditionFields):
     def n_residuals(self) -> int:
         return int(self.residual_index.size)
 
+    @property
+    def prediction_samples(self) -> np.ndarray:
+        """The samples of the measured channel that ``model_minus_data`` reads."""
+        return self.residual_index
+
     def model_minus_data(self, pred) -> np.ndarray:
         """Model minus measurement at the residual samples (channel units: N or m)."""
         model = pred.measured(self.mode)

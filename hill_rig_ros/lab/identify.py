@@ -85,7 +85,6 @@ class FitProblem:
         self.n_fun = 0
         self.n_jac = 0
         self._t0 = time.perf_counter()
-        self.last_jac_predictions: list[dict[int, Prediction]] | None = None
         # residual layout
         self.offsets = {}
         n = 0
@@ -247,11 +246,12 @@ class FitProblem:
             out[c] = Prediction(False, np.arange(n) * 1e-3, nan, nan, None, msg)
         return out
 
-    def predict_at(self, zs: Sequence[np.ndarray], conditions: Sequence[int] | None = None
-                   ) -> list[dict[int, Prediction]]:
-        """Predictions at several points; a point the core rejects (e.g. nu_SEE < 1, a
-        relation between two parameters that the box bounds cannot exclude) is a failed
-        prediction, which the optimiser backs off from."""
+    def predict_at(self, zs: Sequence[np.ndarray], conditions: Sequence[int] | None = None,
+                   each=None, lean: bool = False) -> list:
+        """Predictions at several points (or ``each`` of them, and ``lean``: see
+        ``Predictor.predict_many``); a point the core rejects (e.g. nu_SEE < 1, a relation
+        between two parameters that the box bounds cannot exclude) is a failed prediction,
+        which the optimiser backs off from."""
         conds = self.conditions if conditions is None else list(conditions)
         specs, bad = [], {}
         for k, z in enumerate(zs):
@@ -259,11 +259,12 @@ class FitProblem:
                 specs.append(self.spec_at(z))
             except ValueError as exc:
                 bad[k] = f"parameters rejected: {exc}"
-        preds = self.predictor.predict_many(specs, conds) if specs else []
+        preds = self.predictor.predict_many(specs, conds, each=each, lean=lean) if specs else []
         out, it = [], iter(preds)
         for k in range(len(zs)):
             if k in bad:
-                out.append({c: v for c, v in self._failed(bad[k]).items() if c in conds})
+                failed = {c: v for c, v in self._failed(bad[k]).items() if c in conds}
+                out.append(failed if each is None else each(failed))
             else:
                 out.append(next(it))
         return out
@@ -298,11 +299,12 @@ class FitProblem:
             zz[j] += h
             points.append(zz)
             steps.append(h)
-        preds = self.predict_at(points)
-        self.last_jac_predictions = preds
+        # each column's residual as soon as its predictions are in, from the samples the
+        # residual reads (the workers simulate the next columns meanwhile)
+        res = self.predict_at(points, each=self.residual_from, lean=True)
         J = np.empty((r0.size, len(cols)))
-        for c, (p, h) in enumerate(zip(preds, steps)):
-            J[:, c] = (self.residual_from(p) - r0) / h
+        for c, (r, h) in enumerate(zip(res, steps)):
+            J[:, c] = (r - r0) / h
         self.n_jac += 1
         if self.progress is not None:
             self.progress.tick()

@@ -123,7 +123,7 @@ class TrialNuisances:
                 s0 = self.problem.spec_at(z0)
                 fm = get_value(s0, "muscle.F_max_N")
                 s1 = set_values(s0, {"muscle.F_max_N": fm * (1.0 + FMAX_STEP)})
-                p0, p1 = self.problem.predictor.predict_many([s0, s1], self.problem.conditions)
+                p0, p1 = self.problem.predictor.predict_many([s0, s1], self.problem.conditions, lean=True)
                 self._sens = self._fmax_sensitivities(p0, p1, self.problem.fit_trials)
         return self._sens
 
@@ -244,6 +244,6 @@ class TrialNuisances:
             up[ci] = up.get(ci, 1.0) * (1.0 + FMAX_STEP)
         bumped = dataclasses.replace(spec, nuisance=dataclasses.replace(spec.nuisance, fmax_factors=tuple(
             sorted(up.items()))))
-        p0, p1 = self.problem.predictor.predict_many([spec, bumped], conds)
+        p0, p1 = self.problem.predictor.predict_many([spec, bumped], conds, lean=True)
         # a copy: problems that shared the start's sensitivities keep theirs
         self._sens = {**self.sensitivity, **self._fmax_sensitivities(p0, p1, moved)}

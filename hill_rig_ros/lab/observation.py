@@ -21,7 +21,9 @@ of an observation is exactly this protocol:
   the SD below which no estimate goes (channel units);
 - ``residual_index`` (its size is the number of residuals) and
   ``model_minus_data(prediction)`` (channel units) for a ``simulate.Prediction`` of its
-  condition;
+  condition; ``prediction_samples``: the samples of the prediction's measured channel
+  (``Prediction.measured``) that ``model_minus_data`` reads, or None when it reads the
+  whole prediction (then a Jacobian's workers send all of it, ``simulate.lean``);
 - ``figure`` and ``figure_unit``: the figure its held-out error is pooled in (e.g.
   "concentric velocity", "curve force_time") and that error's unit, so that RESULT.json
   states held-out errors by figure with the same keys for every kind.
@@ -66,5 +68,8 @@ class Observation(Protocol):
     def figure_unit(self) -> str: ...
 
     residual_index: np.ndarray
+
+    @property
+    def prediction_samples(self) -> np.ndarray | None: ...
 
     def model_minus_data(self, pred) -> np.ndarray: ...

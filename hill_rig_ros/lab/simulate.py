@@ -22,7 +22,7 @@ import math
 import os
 import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -74,6 +74,17 @@ def conditions_of(trials: Sequence[LabTrial]) -> tuple[list[Condition], list[int
             conds.append(c)
         of_trial.append(index[c])
     return conds, of_trial
+
+
+def _samples_read(observations, of_observation: Sequence[int], n_conditions: int) -> list[np.ndarray | None]:
+    """Per condition, the samples of its prediction that its observations read
+    (``prediction_samples``; the union over the observations of the condition), or None
+    when one of them reads the whole prediction (or does not say which samples)."""
+    out: list = [np.zeros(0, dtype=np.int64) for _ in range(n_conditions)]
+    for o, ci in zip(observations, of_observation):
+        idx = o.prediction_samples
+        out[ci] = None if idx is None or out[ci] is None else np.union1d(out[ci], idx).astype(np.int64)
+    return out
 
 
 def simulate_condition(spec: ModelSpec, cond: Condition, index: int | None = None) -> Prediction:
@@ -135,7 +146,33 @@ JOB_SIZE = 8
 PARENT_CHECK_S = 1.0
 
 
-def _worker_main(conn, conditions) -> None:
+def lean(pred: Prediction, mode: str, samples: np.ndarray | None):
+    """What a worker sends back for a Jacobian column: ``pred`` itself when ``samples`` is
+    None (the observation reads the whole prediction), else only the values of its
+    measured channel (``Prediction.measured``) at ``samples``, clipped to the record as
+    the observations read it (the parent knows the samples): an eighth of the bytes of an
+    isometric trial's four traces."""
+    if samples is None or not pred.ok:
+        return pred
+    m = pred.measured(mode)
+    return m.size, m[np.minimum(samples, m.size - 1)], pred.lift_off_time_s
+
+
+def unlean(item, mode: str, samples: np.ndarray | None) -> Prediction:
+    """The Prediction of a ``lean`` item (same ``mode`` and ``samples``): the measured
+    channel's values at the sent samples, NaN at every other sample and in every other
+    trace (nothing but the observations' ``model_minus_data`` may read it)."""
+    if isinstance(item, Prediction):
+        return item
+    n, values, lift_off = item
+    nan = np.full(n, np.nan)
+    measured = nan.copy()
+    measured[np.minimum(samples, n - 1)] = values
+    iso = mode == "isometric"
+    return Prediction(True, np.arange(n) / 1000.0, nan if iso else measured, measured if iso else nan, lift_off)
+
+
+def _worker_main(conn, conditions, samples) -> None:
     """Worker process: simulate (job id, spec, condition indices) jobs until told to stop,
     or until the process that started it has gone (killed, crashed): its pipe need not
     close then, since every process forked later (another worker, a child of the lab's
@@ -151,14 +188,17 @@ def _worker_main(conn, conditions) -> None:
             return
         if msg is None:
             return
-        job, spec, cis = msg
-        conn.send((job, [(ci, simulate_condition(spec, conditions[ci], ci)) for ci in cis]))
+        job, spec, cis, is_lean = msg
+        out = [(ci, simulate_condition(spec, conditions[ci], ci)) for ci in cis]
+        if is_lean:
+            out = [(ci, lean(p, conditions[ci].mode, samples[ci])) for ci, p in out]
+        conn.send((job, out))
 
 
 class _Worker:
-    def __init__(self, ctx, conditions):
+    def __init__(self, ctx, conditions, samples):
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_worker_main, args=(child, conditions), daemon=True)
+        self.proc = ctx.Process(target=_worker_main, args=(child, conditions, samples), daemon=True)
         self.proc.start()
         child.close()
         self.job = None          # (job id, spec, condition indices, deadline)
@@ -199,6 +239,7 @@ class Predictor:
                  per_sim_timeout_s: float | None = None, job_timeout_s: float | None = None):
         self.trials = list(trials)
         self.conditions, self.trial_condition = conditions_of(self.trials)
+        self.samples = _samples_read(self.trials, self.trial_condition, len(self.conditions))
         n = workers if workers is not None else (os.cpu_count() or 1)
         self.workers = max(0, min(4, int(n)))
         self.per_sim_timeout_s = float(PER_SIM_TIMEOUT_S if per_sim_timeout_s is None else per_sim_timeout_s)
@@ -213,7 +254,7 @@ class Predictor:
             import multiprocessing as mp
             self._ctx = mp.get_context("fork")
             self._warm_up()
-            self._pool = [_Worker(self._ctx, self.conditions) for _ in range(self.workers)]
+            self._pool = [_Worker(self._ctx, self.conditions, self.samples) for _ in range(self.workers)]
 
     def _warm_up(self) -> None:
         # compile / load the core's kernels once here, so that forked workers inherit them
@@ -254,12 +295,15 @@ class Predictor:
             return list(range(len(self.conditions)))
         return sorted({self.trial_condition[i] for i in trial_indices})
 
-    def _run_jobs(self, jobs: list[tuple[ModelSpec, list[int]]], per_sim: bool) -> list[dict[int, Prediction]]:
+    def _run_jobs(self, jobs: list[tuple[ModelSpec, list[int]]], per_sim: bool, lean: bool = False,
+                  job_done: Callable[[int, dict[int, Prediction]], None] | None = None
+                  ) -> list[dict[int, Prediction]]:
         """Run (spec, condition indices) jobs on the worker processes with deadlines.
 
         Two jobs are queued per worker so that it never waits for the parent; the
         deadline runs for the job at the head of a worker's queue from the moment the
-        previous one came back.
+        previous one came back. ``job_done(j, predictions)`` is called once per job when
+        all its predictions are in (``lean`` ones restored by ``unlean``).
         """
         from collections import deque
         from multiprocessing.connection import wait
@@ -278,7 +322,7 @@ class Predictor:
                 q = queues.setdefault(id(w), deque())
                 while len(q) < 2 and pending:
                     j = pending.popleft()
-                    w.conn.send((j, jobs[j][0], jobs[j][1]))
+                    w.conn.send((j, jobs[j][0], jobs[j][1], lean))
                     if not q:
                         deadline[id(w)] = time.monotonic() + budget(j)
                     q.append(j)
@@ -294,8 +338,10 @@ class Predictor:
                     try:
                         j, out = w.conn.recv()
                         for ci, p in out:
-                            results[j][ci] = p
+                            results[j][ci] = unlean(p, self.conditions[ci].mode, self.samples[ci])
                         q.popleft()
+                        if job_done is not None:
+                            job_done(j, results[j])
                         if q:
                             deadline[id(w)] = time.monotonic() + budget(q[0])
                         continue
@@ -306,7 +352,7 @@ class Predictor:
                     pending.extendleft(reversed(q))     # the queued rest goes to other workers
                     idx = self._pool.index(w)
                     w.kill()
-                    nw = _Worker(self._ctx, self.conditions)
+                    nw = _Worker(self._ctx, self.conditions, self.samples)
                     self._pool[idx] = nw
                     queues.pop(id(w), None)
                     deadline.pop(id(w), None)
@@ -318,21 +364,32 @@ class Predictor:
                                 # without a deadline (the core's step limit bounds it)
                                 self.n_timeouts += 1
                                 results[head][ci] = simulate_condition(jobs[head][0], self.conditions[ci], ci)
+                        if job_done is not None:
+                            job_done(head, results[head])
                     else:
                         retry.extend((head, ci) for ci in jobs[head][1])
         if retry:
             single = [(jobs[j][0], [ci]) for j, ci in retry]
-            for (j, ci), res in zip(retry, self._run_jobs(single, per_sim=True)):
+            for (j, ci), res in zip(retry, self._run_jobs(single, per_sim=True, lean=lean)):
                 results[j][ci] = res[ci]
+            if job_done is not None:
+                for j in dict.fromkeys(j for j, _ in retry):
+                    job_done(j, results[j])
         return results
 
-    def predict_many(self, specs: Sequence[ModelSpec], conditions: Sequence[int] | None = None
-                     ) -> list[dict[int, Prediction]]:
-        """For each spec, {condition index: Prediction} over ``conditions`` (default all)."""
+    def predict_many(self, specs: Sequence[ModelSpec], conditions: Sequence[int] | None = None,
+                     each: Callable[[dict[int, Prediction]], object] | None = None, lean: bool = False) -> list:
+        """For each spec, {condition index: Prediction} over ``conditions`` (default all),
+        or ``each`` of it: called as soon as a spec's predictions are all in, while the
+        workers simulate the others (the parent's work on one spec overlaps theirs on the
+        next). ``lean``: the predictions are read by the observations' ``model_minus_data``
+        alone (a Jacobian's columns), so the workers send only the samples it reads
+        (``lean``); the values there are the same."""
         conds = list(range(len(self.conditions))) if conditions is None else list(conditions)
         self.n_simulations += len(specs) * len(conds)
+        done = each if each is not None else (lambda preds: preds)
         if not self._pool:
-            return [{ci: simulate_condition(sp, self.conditions[ci], ci) for ci in conds} for sp in specs]
+            return [done({ci: simulate_condition(sp, self.conditions[ci], ci) for ci in conds}) for sp in specs]
         # jobs of at most JOB_SIZE conditions (a stalled job costs at most its budget),
         # at least one per worker; longest conditions first (isometric trials are slow)
         order = sorted(conds, key=lambda ci: -self.conditions[ci].duration_s)
@@ -345,10 +402,17 @@ class Predictor:
                 if cis:
                     jobs.append((sp, cis))
                     owner.append(si)
-        res = self._run_jobs(jobs, per_sim=False)
-        out: list[dict[int, Prediction]] = [dict() for _ in specs]
-        for si, r in zip(owner, res):
-            out[si].update(r)
+        out: list = [dict() for _ in specs]
+        missing = [len(conds)] * len(specs)
+
+        def job_done(j: int, preds: dict[int, Prediction]) -> None:
+            si = owner[j]
+            out[si].update(preds)
+            missing[si] -= len(preds)
+            if missing[si] == 0:
+                out[si] = done(out[si])
+
+        self._run_jobs(jobs, per_sim=False, lean=lean, job_done=job_done)
         return out
 
     def predict(self, spec: ModelSpec, conditions: Sequence[int] | None = None) -> dict[int, Prediction]:
