@@ -45,7 +45,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from hill_rig_ros.lab.verdict import CURVES, THRESHOLDS_FORMAT, Thresholds, data_kind, decide  # noqa: E402
+from hill_rig_ros.lab.verdict import (CURVES, THRESHOLD_NAMES, THRESHOLDS_FORMAT, Thresholds, data_kind,  # noqa: E402
+                                      decide)
 
 GAIN_MARGIN = 2.0
 GAIN_FLOOR = 0.02
@@ -299,7 +300,7 @@ def _effort_of(c: Case) -> str:
 
 
 def _print_thresholds(th: Thresholds) -> None:
-    for k in ("gain_min", "gain_min_curves", "sign_p_max", "trend_p_max", "structure_p_max"):
+    for k in THRESHOLD_NAMES:
         t = getattr(th, k)
         if t is not None:
             print(f"  {k:16s} {t.value:.4g}   ({t.rule})")

@@ -30,9 +30,6 @@ class Setup:
     activation: str
     activation_length_exponent: float = 0.0  # 1; Eq. 1 unless set
 
-    KEYS = ("mode", "load_kg", "length_m", "variant", "coulomb_friction_N",
-            "series_compliance_m_per_N", "activation", "activation_length_exponent")
-
     def build(self, config) -> Rig:
         """The core Rig for this set-up (the core validates: ValueError otherwise)."""
         ext = Extensions(coulomb_friction_N=self.coulomb_friction_N,
@@ -43,6 +40,10 @@ class Setup:
                    load_kg=None if self.mode == Mode.ISOMETRIC.value else self.load_kg,
                    length_m=None if self.length_m == 0.0 else self.length_m,
                    variant=self.variant, extensions=ext)
+
+
+#: the node parameters a Setup is made of: its fields, in order
+Setup.KEYS = tuple(f.name for f in dataclasses.fields(Setup))
 
 
 class Outputs(Protocol):

@@ -33,6 +33,7 @@ from ..atomic import replace_dir
 from . import diagnose as D
 from .data import LabTrial
 from .result import write_text_atomic
+from .verdict import THRESHOLD_NAMES
 
 __all__ = ["write_report"]
 
@@ -413,7 +414,7 @@ def _verdict_lines(result: dict) -> list[str]:
     L = ["", "## Verdict (held-out evidence against calibrated thresholds; docs/verdict.md)", ""]
     L += [f"- {r}" for r in (result.get("verdict") or {}).get("reasons", [])]
     th = result.get("thresholds") or {}
-    rows = [th[k] for k in ("gain_min", "gain_min_curves", "sign_p_max", "trend_p_max", "structure_p_max") if k in th]
+    rows = [th[k] for k in THRESHOLD_NAMES if k in th]
     rows += [dict(v, name=f"floor {k}") for k, v in sorted((th.get("floor") or {}).items())]
     if rows:
         L += ["", "| threshold | value | calibrated on |", "|---|---|---|"]

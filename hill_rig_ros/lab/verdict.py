@@ -49,13 +49,16 @@ from .evidence import gain_statistics
 from .mechanisms import MECHANISMS
 
 __all__ = ["Threshold", "Thresholds", "Decision", "decide", "THRESHOLDS_FORMAT", "UNEXPLAINED", "NESTS",
-           "SIGN_MIN_GROUPS", "sign_level", "default_thresholds_path", "data_kind", "CURVES", "TRIALS"]
+           "SIGN_MIN_GROUPS", "sign_level", "THRESHOLD_NAMES", "default_thresholds_path", "data_kind", "CURVES", "TRIALS"]
 
 THRESHOLDS_FORMAT = "hill-rig-lab-thresholds/1"
 UNEXPLAINED = "unexplained"
 _SCALARS = ("gain_min", "sign_p_max", "trend_p_max", "structure_p_max")
 #: optional: without it, curves use ``gain_min`` (thresholds files written before it)
 _OPTIONAL = ("gain_min_curves",)
+#: every scalar threshold, in the order the report and the calibration print them
+#: (each gain threshold, then the test levels)
+THRESHOLD_NAMES = _SCALARS[:1] + _OPTIONAL + _SCALARS[1:]
 CURVES, TRIALS = "curves", "trials"
 
 
