@@ -380,3 +380,27 @@ def test_release_of_plan_applies_in_quick_release_only(cfg):
     held = simulate_trial(cfg, Mode.QUICK_RELEASE, without, load_kg=0.2)   # never released
     assert held.release_time_s is None and held.lift_off_time_s is None
     assert all(p is Phase.HELD for p in held.phase) and np.all(held.height_m == 0.0)
+
+
+@pytest.mark.parametrize("mode, variant, load", [(Mode.ISOMETRIC, Variant.NONE, None),
+                                                 (Mode.QUICK_RELEASE, Variant.SERIAL_DAMPING_FORCE_DEPENDENT, 0.1),
+                                                 (Mode.CONCENTRIC, Variant.PARALLEL_DAMPING, 0.05)])
+def test_a_trial_simulated_at_some_samples_gives_those_of_the_full_run(cfg, mode, variant, load):
+    # the samples asked for are the full run's, bit for bit (the steps do not depend on the
+    # output samples); the others are not values
+    full = simulate_trial(cfg, mode, load_kg=load, variant=variant)
+    n = full.time_s.size
+    want = np.arange(n // 3, n + 5, 3)          # some past the end: clipped, as the lab reads them
+    part = simulate_trial(cfg, mode, load_kg=load, variant=variant, samples=want)
+    k = np.minimum(want, n - 1)
+    for name in ("q", "l_ce_m", "l_m_m", "v_m_m_per_s", "f_mtc_N", "height_m"):
+        a, b = getattr(full, name), getattr(part, name)
+        assert np.array_equal(a[k], b[k]), name
+        # the rest: not values, but for the start and the ends of integration segments
+        # (onset, end of stimulation, release: a handful)
+        rest = np.setdiff1d(np.arange(n), k)
+        assert np.isfinite(b[rest]).sum() <= 5, name
+    assert list(part.phase[k]) == list(full.phase[k])
+    assert sum(p is not None for p in part.phase[np.setdiff1d(np.arange(n), k)]) <= 5
+    assert part.lift_off_time_s == full.lift_off_time_s
+    assert part.stats == full.stats

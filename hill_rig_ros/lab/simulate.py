@@ -87,7 +87,8 @@ def _samples_read(observations, of_observation: Sequence[int], n_conditions: int
     return out
 
 
-def simulate_condition(spec: ModelSpec, cond: Condition, index: int | None = None) -> Prediction:
+def simulate_condition(spec: ModelSpec, cond: Condition, index: int | None = None,
+                       samples: np.ndarray | None = None) -> Prediction:
     """One condition (the Predictor's condition ``index``) through the core, with the lab's
     nuisances applied: the extra moving mass is added to the load; the condition's F_max
     factor (``Nuisance.fmax_factors``) scales F_max; the electromechanical delay moves the
@@ -96,7 +97,8 @@ def simulate_condition(spec: ModelSpec, cond: Condition, index: int | None = Non
     light load that the passive force lifts before the stimulation moves from t = 0
     whatever the delay (a shifted copy of the prediction would move that too). A delay
     between ticks gives the onset interval its duty fraction (``TrialPlan.stim_array``),
-    so the prediction is continuous in the delay for the optimiser's finite differences."""
+    so the prediction is continuous in the delay for the optimiser's finite differences.
+    ``samples``: only these samples are read (``simulate_trial``; NaN elsewhere)."""
     nui = spec.nuisance
     if nui.delay_s > 0.0:
         cond = dataclasses.replace(cond, stim_on_s=cond.stim_on_s + nui.delay_s)
@@ -113,7 +115,7 @@ def simulate_condition(spec: ModelSpec, cond: Condition, index: int | None = Non
         load = load + nui.extra_moving_mass_kg
     try:
         r = simulate_trial(cfg, Mode(cond.mode), cond.plan, load_kg=load, length_m=cond.length_m,
-                           variant=spec.variant, extensions=spec.extensions)
+                           variant=spec.variant, extensions=spec.extensions, samples=samples)
     except Exception as exc:  # noqa: BLE001 - any failure of one parameter set is a failed prediction
         # ValueError / ConfigError: parameters the core rejects (e.g. L_PEE0 >= 1 + dW_des);
         # RuntimeError: an integration the core stopped after its step limit (stiff corner);
@@ -122,7 +124,8 @@ def simulate_condition(spec: ModelSpec, cond: Condition, index: int | None = Non
         z = np.full(n, np.nan)
         return Prediction(False, np.arange(n) * 1e-3, z, z, None, f"{type(exc).__name__}: {exc}")
     h, f = r.height_m, r.f_mtc_N
-    if not (np.all(np.isfinite(h)) and np.all(np.isfinite(f))):
+    read = slice(None) if samples is None else np.minimum(samples, h.size - 1)
+    if not (np.all(np.isfinite(h[read])) and np.all(np.isfinite(f[read]))):
         return Prediction(False, r.time_s, h, f, None, "non-finite model output")
     v = None
     if cond.mode != "isometric" and spec.extensions.series_compliance_m_per_N == 0.0:
@@ -151,7 +154,8 @@ def lean(pred: Prediction, mode: str, samples: np.ndarray | None):
     None (the observation reads the whole prediction), else only the values of its
     measured channel (``Prediction.measured``) at ``samples``, clipped to the record as
     the observations read it (the parent knows the samples): an eighth of the bytes of an
-    isometric trial's four traces."""
+    isometric trial's four traces. The worker simulates only those samples
+    (``simulate_condition``'s ``samples``)."""
     if samples is None or not pred.ok:
         return pred
     m = pred.measured(mode)
@@ -189,9 +193,11 @@ def _worker_main(conn, conditions, samples) -> None:
         if msg is None:
             return
         job, spec, cis, is_lean = msg
-        out = [(ci, simulate_condition(spec, conditions[ci], ci)) for ci in cis]
         if is_lean:
-            out = [(ci, lean(p, conditions[ci].mode, samples[ci])) for ci, p in out]
+            out = [(ci, lean(simulate_condition(spec, conditions[ci], ci, samples[ci]), conditions[ci].mode,
+                             samples[ci])) for ci in cis]
+        else:
+            out = [(ci, simulate_condition(spec, conditions[ci], ci)) for ci in cis]
         conn.send((job, out))
 
 

@@ -49,6 +49,9 @@ STIFF_H = 2e-6       # s, a DOPRI5 step this small signals stiffness -> Rosenbro
 # s, first step after a change of STIM: at rest the step grows to several ms, and a full
 # 1 ms step across the onset of activation underestimates its own error about 6-fold
 STIM_STEP_H = 1e-4
+#: phase code of a sample the caller will not read (``trial.simulate_trial``'s ``samples``):
+#: ``_fill`` neither interpolates nor writes it (the steps do not depend on the samples)
+SKIP = -2
 # Error scale per state (a, l_CE, x, v): sc_i = rtol (SCALE_i + |y_i|)
 SCALE = np.array([1e-2, 1e-4, 1e-4, 1e-3])
 
@@ -210,18 +213,20 @@ def write_sample(y, phase, P, flags, out, phase_out, k):
 @jit
 def _fill(t, h, y0, f0, k3, k4, k5, k6, f1, y1, dense_dopri, phase, P, flags, out, phase_out, k_next,
           dt, ys):
-    """Write every sample k >= k_next with t_k in (t, t + h]; returns the next unfilled k."""
+    """Write every sample k >= k_next with t_k in (t, t + h] (except those marked SKIP);
+    returns the next unfilled k."""
     n = out.shape[0]
     while k_next < n and k_next * dt <= t + h * (1.0 + 1e-12):
-        s = (k_next * dt - t) / h
-        if s >= 1.0:
-            for i in range(N):
-                ys[i] = y1[i]
-        elif dense_dopri:
-            _dopri_dense(y0, f0, k3, k4, k5, k6, f1, y1, h, s, ys)
-        else:
-            _hermite(y0, f0, y1, f1, h, s, ys)
-        write_sample(ys, phase, P, flags, out, phase_out, k_next)
+        if phase_out[k_next] != SKIP:
+            s = (k_next * dt - t) / h
+            if s >= 1.0:
+                for i in range(N):
+                    ys[i] = y1[i]
+            elif dense_dopri:
+                _dopri_dense(y0, f0, k3, k4, k5, k6, f1, y1, h, s, ys)
+            else:
+                _hermite(y0, f0, y1, f1, h, s, ys)
+            write_sample(ys, phase, P, flags, out, phase_out, k_next)
         k_next += 1
     return k_next
 

@@ -18,7 +18,7 @@ from scipy.integrate import solve_ivp
 
 from ..checks import check_number
 from ._jit import jit
-from .integrate import STIM_STEP_H, advance, advance_sampled, write_sample
+from .integrate import SKIP, STIM_STEP_H, advance, advance_sampled, write_sample
 from .mechanics import (
     P_FREE, P_HELD, P_RESTING, PHASE_FROM_CODE, X_SUPPORT, kinetics, lift_off_margin, release_phase, rhs,
 )
@@ -188,12 +188,16 @@ _PHASES = np.array([PHASE_FROM_CODE[c] for c in range(len(PHASE_FROM_CODE))], dt
 def _result(rig: Rig, plan: TrialPlan, stim: np.ndarray, out: np.ndarray, phases: np.ndarray,
             lift_off: float | None, stats: dict) -> TrialResult:
     n = plan.n_samples
-    if n and (phases.min() < 0 or phases.max() > 3):
+    skipped = phases == SKIP
+    if n and ((phases == -1).any() or phases.max() > 3 or (phases < SKIP).any()):
         raise RuntimeError("simulate_trial: some samples were not written (integration did not reach them)")
+    phase = _PHASES[np.maximum(phases, 0)]
+    if skipped.any():
+        phase[skipped] = None
     return TrialResult(
         time_s=np.arange(n) / SAMPLE_RATE_HZ, stim=stim, q=out[:, 0].copy(), l_ce_m=out[:, 1].copy(),
         l_m_m=out[:, 2].copy(), v_m_m_per_s=out[:, 3].copy(), f_mtc_N=out[:, 4].copy(),
-        height_m=out[:, 5].copy(), phase=_PHASES[phases],
+        height_m=out[:, 5].copy(), phase=phase,
         mode=rig.mode, load_kg=rig.load_kg, length_m=rig.length_m, plan=plan, variant=rig.variant,
         extensions=rig.extensions, lift_off_time_s=lift_off,
         release_time_s=(plan.release_tick / SAMPLE_RATE_HZ if plan.release_tick is not None
@@ -203,13 +207,18 @@ def _result(rig: Rig, plan: TrialPlan, stim: np.ndarray, out: np.ndarray, phases
 
 def simulate_trial(config: Config, mode, plan: TrialPlan | None = None, *, load_kg: float | None = None,
                    length_m: float | None = None, variant=Variant.NONE, extensions: Extensions = Extensions(),
-                   rtol: float = DEFAULT_RTOL, dense: bool = True) -> TrialResult:
+                   rtol: float = DEFAULT_RTOL, dense: bool = True, samples: np.ndarray | None = None
+                   ) -> TrialResult:
     """Simulate one trial on the rig; plan defaults to the paper's protocol for the mode.
 
     The release of ``plan`` applies in quick-release mode only (concentric trials start
     released, isometric ones are clamped). ``dense=True`` (default) steps across sample
     ticks and samples the dense output, several times cheaper; ``dense=False`` advances one
     sample at a time exactly as ``Rig.step`` does (identical numbers to the stepper).
+    ``samples`` (dense only): the sample indices the caller reads (clipped to the record);
+    the others need not be computed: NaN in every trace, phase None (a few, at segment
+    ends, may be written). The integration steps do not depend on it: the samples it
+    writes are those of a full run, bit for bit.
     """
     rig = Rig(config, mode, load_kg=load_kg, length_m=length_m, variant=variant, extensions=extensions, rtol=rtol)
     plan = plan if plan is not None else TrialPlan.default(rig.mode, config.protocol)
@@ -218,6 +227,12 @@ def simulate_trial(config: Config, mode, plan: TrialPlan | None = None, *, load_
     n = plan.n_samples
     out = np.empty((n, 6))
     phases = np.full(n, -1, dtype=np.int64)
+    if samples is not None:
+        if not dense:
+            raise ValueError("simulate_trial: samples needs dense=True (the stepper writes every sample)")
+        out.fill(np.nan)
+        phases.fill(SKIP)
+        phases[np.minimum(np.asarray(samples, dtype=np.int64), n - 1)] = -1
     stats = np.zeros(6)
     rk = plan.release_tick if (rig.mode is Mode.QUICK_RELEASE and plan.release_tick is not None) else -1
     loop = _run_dense if dense else _run
