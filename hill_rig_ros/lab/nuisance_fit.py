@@ -88,6 +88,8 @@ class TrialNuisances:
         # problem's weights), computed at the start point on first use, or shared from
         # another problem
         self._sens = sensitivity
+        # per trial: (sensitivity, (size, centre, unit, sigma), its profile's design)
+        self._designs: dict[int, tuple] = {}
         # F_max factor per quick-release trial at which it is simulated (its "centre"): a
         # light load released from the held force moves so far that a 1 % F_max change is
         # far outside the linear profile (measured: 200 g, chi^2/N 15 000 linearised vs 1
@@ -149,23 +151,35 @@ class TrialNuisances:
         Minimises |e + A x|^2 + sum_k w_k (a_k x_k + b_k)^2 over x and returns
         [e + A x*, sqrt(w) (a x* + b)] (a residual vector whose sum of squares is that
         minimum) and x* in SI terms."""
-        cols, w, a, b, names = [], [], [], [], []
-        if self.has_offset(i):
-            cols.append(np.ones(e.size))
-            w.append(0.0), a.append(0.0), b.append(0.0)
-            names.append("offset")
         g = self.sensitivity.get(i) if self.has_fmax(i) else None
         c = self.fmax_centre.get(i, 1.0)
-        if self.has_fmax(i):
-            # the sensitivity in this problem's residual units
-            cols.append(np.zeros(e.size) if g is None else g * (self.problem.trials[i].sigma / self.problem.units[i]))
-            w.append(1.0 / self.options.fmax_sd ** 2), a.append(c), b.append(c - 1.0)
-            names.append("fmax")
-        if not cols:
+        unit = self.problem.units[i]
+        # the design depends on the trial, its sensitivity, centre, noise and unit, not on
+        # e: it is built once per those (a fit profiles every trial of every column alike)
+        key = (e.size, c, unit, self.problem.trials[i].sigma)
+        hit = self._designs.get(i)
+        if hit is not None and hit[0] is g and hit[1] == key:
+            A, H, w, a, b, names = hit[2]
+        else:
+            cols, w, a, b, names = [], [], [], [], []
+            if self.has_offset(i):
+                cols.append(np.ones(e.size))
+                w.append(0.0), a.append(0.0), b.append(0.0)
+                names.append("offset")
+            if self.has_fmax(i):
+                # the sensitivity in this problem's residual units
+                cols.append(np.zeros(e.size) if g is None else g * (self.problem.trials[i].sigma / unit))
+                w.append(1.0 / self.options.fmax_sd ** 2), a.append(c), b.append(c - 1.0)
+                names.append("fmax")
+            if not cols:
+                A = H = None
+            else:
+                A = np.column_stack(cols)
+                w, a, b = np.array(w), np.array(a), np.array(b)
+                H = A.T @ A + np.diag(w * a * a) + 1e-12 * np.eye(len(cols))
+            self._designs[i] = (g, key, (A, H, w, a, b, names))
+        if A is None:
             return e, {}
-        A = np.column_stack(cols)
-        w, a, b = np.array(w), np.array(a), np.array(b)
-        H = A.T @ A + np.diag(w * a * a) + 1e-12 * np.eye(len(cols))
         x = -np.linalg.solve(H, A.T @ e + w * a * b)
         out = e + A @ x
         info = {}
