@@ -23,7 +23,7 @@ of an observation is exactly this protocol:
   ``model_minus_data(prediction)`` (channel units) for a ``simulate.Prediction`` of its
   condition; ``prediction_samples``: the samples of the prediction's measured channel
   (``Prediction.measured``) that ``model_minus_data`` reads, or None when it reads the
-  whole prediction (then a Jacobian's workers send all of it, ``simulate.lean``);
+  whole prediction (then a Jacobian's workers send all of it, ``simulate.lean_reply``);
 - ``figure`` and ``figure_unit``: the figure its held-out error is pooled in (e.g.
   "concentric velocity", "curve force_time") and that error's unit, so that RESULT.json
   states held-out errors by figure with the same keys for every kind.

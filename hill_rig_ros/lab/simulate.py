@@ -79,7 +79,7 @@ def conditions_of(trials: Sequence[LabTrial]) -> tuple[list[Condition], list[int
 def _samples_read(observations, of_observation: Sequence[int], n_conditions: int) -> list[np.ndarray | None]:
     """Per condition, the samples of its prediction that its observations read
     (``prediction_samples``; the union over the observations of the condition), or None
-    when one of them reads the whole prediction (or does not say which samples)."""
+    when one of them reads the whole prediction."""
     out: list = [np.zeros(0, dtype=np.int64) for _ in range(n_conditions)]
     for o, ci in zip(observations, of_observation):
         idx = o.prediction_samples
@@ -149,7 +149,7 @@ JOB_SIZE = 8
 PARENT_CHECK_S = 1.0
 
 
-def lean(pred: Prediction, mode: str, samples: np.ndarray | None):
+def lean_reply(pred: Prediction, mode: str, samples: np.ndarray | None):
     """What a worker sends back for a Jacobian column: ``pred`` itself when ``samples`` is
     None (the observation reads the whole prediction), else only the values of its
     measured channel (``Prediction.measured``) at ``samples``, clipped to the record as
@@ -162,8 +162,8 @@ def lean(pred: Prediction, mode: str, samples: np.ndarray | None):
     return m.size, m[np.minimum(samples, m.size - 1)], pred.lift_off_time_s
 
 
-def unlean(item, mode: str, samples: np.ndarray | None) -> Prediction:
-    """The Prediction of a ``lean`` item (same ``mode`` and ``samples``): the measured
+def from_lean_reply(item, mode: str, samples: np.ndarray | None) -> Prediction:
+    """The Prediction of a ``lean_reply`` (same ``mode`` and ``samples``): the measured
     channel's values at the sent samples, NaN at every other sample and in every other
     trace (nothing but the observations' ``model_minus_data`` may read it)."""
     if isinstance(item, Prediction):
@@ -194,8 +194,8 @@ def _worker_main(conn, conditions, samples) -> None:
             return
         job, spec, cis, is_lean = msg
         if is_lean:
-            out = [(ci, lean(simulate_condition(spec, conditions[ci], ci, samples[ci]), conditions[ci].mode,
-                             samples[ci])) for ci in cis]
+            out = [(ci, lean_reply(simulate_condition(spec, conditions[ci], ci, samples[ci]),
+                                   conditions[ci].mode, samples[ci])) for ci in cis]
         else:
             out = [(ci, simulate_condition(spec, conditions[ci], ci)) for ci in cis]
         conn.send((job, out))
@@ -309,7 +309,7 @@ class Predictor:
         Two jobs are queued per worker so that it never waits for the parent; the
         deadline runs for the job at the head of a worker's queue from the moment the
         previous one came back. ``job_done(j, predictions)`` is called once per job when
-        all its predictions are in (``lean`` ones restored by ``unlean``).
+        all its predictions are in (``lean`` ones restored by ``from_lean_reply``).
         """
         from collections import deque
         from multiprocessing.connection import wait
@@ -344,7 +344,7 @@ class Predictor:
                     try:
                         j, out = w.conn.recv()
                         for ci, p in out:
-                            results[j][ci] = unlean(p, self.conditions[ci].mode, self.samples[ci])
+                            results[j][ci] = from_lean_reply(p, self.conditions[ci].mode, self.samples[ci])
                         q.popleft()
                         if job_done is not None:
                             job_done(j, results[j])
@@ -390,7 +390,7 @@ class Predictor:
         workers simulate the others (the parent's work on one spec overlaps theirs on the
         next). ``lean``: the predictions are read by the observations' ``model_minus_data``
         alone (a Jacobian's columns), so the workers send only the samples it reads
-        (``lean``); the values there are the same."""
+        (``lean_reply``); the values there are the same."""
         conds = list(range(len(self.conditions))) if conditions is None else list(conditions)
         self.n_simulations += len(specs) * len(conds)
         done = each if each is not None else (lambda preds: preds)
