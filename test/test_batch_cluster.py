@@ -35,27 +35,15 @@ import pytest
 distributed = pytest.importorskip("distributed")
 psutil = pytest.importorskip("psutil")
 
+from batch_common import EFFORT, three_trial_protocol  # noqa: E402
 from hill_rig_ros.lab import batch as B  # noqa: E402
 from hill_rig_ros.lab.api import analyze  # noqa: E402
 from hill_rig_ros.lab.dataset import make_dataset  # noqa: E402
-from hill_rig_ros.protocol import parse_protocol  # noqa: E402
 
 pytestmark = pytest.mark.timeout(240)
 
-EFFORT = dict(base_nfev=2, screen_nfev=1, refine_nfev=1, top=1, n_draws=1, loo_iter=1, screen_starts=1, polish_nfev=1,
-              extend_top=1, restarts=1, restart_nfev=1)
 HIDDEN = [("none", 11), ("parallel_damping", 12)]
 START_TIMEOUT_S = 120.0      # a loaded machine: interpreters importing distributed and the lab
-
-
-def _protocol():
-    """3 trials: isometric at l_m0, concentric at 100 and 1000 g from 0.97 l_m0."""
-    return parse_protocol({
-        "format": "hill-rig-protocol/1", "name": "cluster3",
-        "timing": {"isometric": {"stim_on_s": 0.05, "stim_duration_s": 0.3, "duration_s": 0.4},
-                   "concentric": {"stim_on_s": 0.0, "stim_duration_s": 1.0, "duration_s": 0.3}},
-        "series": [{"mode": "isometric", "lengths_rel": [1.0]},
-                   {"mode": "concentric", "length_rel": 0.97, "loads_kg": [0.1, 1.0]}]}, l_m0_m=0.0615)
 
 
 # runs the command given after it, once the kernel is asked to SIGTERM it when its parent
@@ -175,7 +163,7 @@ def datasets(tmp_path_factory):
     out = []
     for i, (mech, seed) in enumerate(HIDDEN):
         d = root / f"c{i}_{mech}"
-        make_dataset(d, None if mech == "none" else mech, None, protocol=_protocol(), seed=seed)
+        make_dataset(d, None if mech == "none" else mech, None, protocol=three_trial_protocol("cluster3"), seed=seed)
         out.append(str(d))
     return out
 
