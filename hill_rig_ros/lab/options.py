@@ -37,13 +37,13 @@ THOROUGH = dict(base_nfev=80, screen_nfev=12, refine_nfev=60, top=3, n_draws=4, 
                 polish_nfev=100, extend_top=len(MECHANISMS), restarts=8, restart_nfev=80)
 #: The default, and the main job's effort; the effort the shipped thresholds are calibrated
 #: at (config/lab_thresholds.yaml). Issue 18 asks for a 28-trial recording in <= 120 s on 2
-#: idle cores. Budgets between QUICK and the ones before (base 60, screen 8, refinements 20,
-#: polish 30, restarts 2 x 40: 196k simulations, 198 s on calibration case_000), where QUICK
-#: (91k simulations) gave the same cause on 7 and the same best candidate on all 8 of the
-#: first 8 calibration cases (benchmarks/README.md); each refinement races its two starts
-#: (``screening.refine``).
-FAST = dict(base_nfev=36, screen_nfev=6, refine_nfev=12, top=2, n_draws=2, loo_iter=1, screen_starts=1,
-            polish_nfev=16, extend_top=len(MECHANISMS), restarts=2, restart_nfev=20)
+#: idle cores: measured 156-164 s (``benchmarks/bench_lab_calibration.py`` prints the times;
+#: ~200k simulations of ~0.8 ms with 2 workers). Against the budgets before (restarts 8 x 60,
+#: refinements 50, polish 80, two screen starts: 281 s on a none case of the calibration set)
+#: the restarts and the refinements carry most of the cut; each refinement races its two
+#: starts (``screening.refine``).
+FAST = dict(base_nfev=60, screen_nfev=8, refine_nfev=20, top=2, n_draws=2, loo_iter=1, screen_starts=1,
+            polish_nfev=30, extend_top=len(MECHANISMS), restarts=2, restart_nfev=40)
 #: A quick look: every stage, each with a few evaluations (the measured story's default on
 #: the 21 digitized curves, whose conditions are not repeated and cost as much as trials).
 QUICK = dict(base_nfev=16, screen_nfev=4, refine_nfev=8, top=2, n_draws=2, loo_iter=1, screen_starts=1,
