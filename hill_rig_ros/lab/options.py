@@ -37,11 +37,13 @@ THOROUGH = dict(base_nfev=80, screen_nfev=12, refine_nfev=60, top=3, n_draws=4, 
                 polish_nfev=100, extend_top=len(MECHANISMS), restarts=8, restart_nfev=80)
 #: The default, and the main job's effort; the effort the shipped thresholds are calibrated
 #: at (config/lab_thresholds.yaml). Issue 18 asks for a 28-trial recording in <= 120 s on 2
-#: idle cores: measured 156-164 s (``benchmarks/bench_lab_calibration.py`` prints the times;
-#: ~200k simulations of ~0.8 ms with 2 workers). Against the budgets before (restarts 8 x 60,
-#: refinements 50, polish 80, two screen starts: 281 s on a none case of the calibration set)
-#: the restarts and the refinements carry most of the cut; each refinement races its two
-#: starts (``screening.refine``).
+#: idle cores: measured 158 s on calibration case_000 (196k simulations; 198 s before the
+#: workers computed only the samples a Jacobian reads; ``benchmarks/bench_lab_calibration.py``
+#: prints the times). Smaller budgets (base 36, refinements 12, polish 16, restarts 2 x 20:
+#: ~100 s) left right-model damping fits unconverged (benchmarks/README.md). Against the
+#: budgets before (restarts 8 x 60, refinements 50, polish 80, two screen starts: 281 s on a
+#: none case) the restarts and the refinements carry most of the cut; each refinement races
+#: its two starts (``screening.refine``).
 FAST = dict(base_nfev=60, screen_nfev=8, refine_nfev=20, top=2, n_draws=2, loo_iter=1, screen_starts=1,
             polish_nfev=30, extend_top=len(MECHANISMS), restarts=2, restart_nfev=40)
 #: A quick look: every stage, each with a few evaluations (the measured story's default on
