@@ -127,6 +127,18 @@ def test_force_dependent_serial_damping_with_r_se_1_is_constant_serial_damping()
     assert np.max(np.abs(a.height_m - b.height_m)) < 1e-9
 
 
+def test_the_way_back_from_constant_to_force_dependent_serial_damping():
+    # embeds inverts reduces_to's mapping (Eq. 23 solved for D_SE at R_SE = 1): Table 2's
+    # d_SE,max = D_SE * 30 N * 0.1 / (0.015 m * 1/s), so 60 N s/m is D_SE 0.3
+    sdf = M.MECHANISMS["serial_damping_force_dependent"]
+    spec = M.base_spec(load_config())
+    back = sdf.embeds(spec, {"d_SE_N_s_per_m": 60.0})
+    assert back["R_SE"] == 1.0 and back["D_SE"] == pytest.approx(0.3, rel=1e-12)
+    for d in (0.5, 8.3, 150.0):
+        there = sdf.embeds(spec, {"d_SE_N_s_per_m": d})
+        assert sdf.reduces_to[2](spec, there)["d_SE_N_s_per_m"] == pytest.approx(d, rel=1e-12)
+
+
 def test_set_values_validates_through_the_core():
     spec = M.base_spec(load_config())
     with pytest.raises(ValueError, match="D_SE"):

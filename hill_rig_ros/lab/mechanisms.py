@@ -254,7 +254,8 @@ class Mechanism:
     ``SCREEN_BASE`` (those it is most likely to trade off against); ``ignores`` base parameters
     that have no effect once it is on (e.g. tau_q with Hatze activation); ``reduces_to``
     = (simpler mechanism, test on the fitted values and SDs, mapping of values) when a
-    fitted special case makes the simpler one the honest answer. ``nested``: with its
+    fitted special case makes the simpler one the honest answer (``embeds``: the way back).
+    ``nested``: with its
     parameters at ``off`` the model *is* the base model (same simulation), so a fit of it
     is also a fit of the base model (not so for the damped variants, whose concentric
     branch extrapolates into the eccentric region differently, Sect. 2.2.3).
@@ -269,6 +270,9 @@ class Mechanism:
     reduces_to: tuple[str, Callable[[Mapping[str, float], Mapping[str, float]], bool],
                       Callable[[ModelSpec, Mapping[str, float]], Mapping[str, float]]] | None = None
     nested: bool = False
+    #: the inverse of ``reduces_to``'s mapping: the simpler mechanism's values as this
+    #: one's at the reduced value (so that each of the two can start from the other's fit)
+    embeds: Callable[[ModelSpec, Mapping[str, float]], Mapping[str, float]] | None = None
     paper: str = ""
     #: the modes in which the mechanism itself changes the prediction (a load that does not
     #: move meets no external damping, no friction and no wire-and-reel compliance)
@@ -337,6 +341,13 @@ def _force_to_constant(spec: ModelSpec, values: Mapping[str, float]) -> dict[str
     return {"d_SE_N_s_per_m": d}
 
 
+def _constant_to_force(spec: ModelSpec, values: Mapping[str, float]) -> dict[str, float]:
+    """Eq. 21's d_SE as Eq. 23 at R_SE = 1: D_SE = d_SE l_CE,opt B_rel0/(F_max A_rel0)."""
+    m = spec.config.muscle
+    return {"D_SE": values["d_SE_N_s_per_m"] * m.l_CE_opt_m * m.B_rel0_per_s / (m.F_max_N * m.A_rel0),
+            "R_SE": 1.0}
+
+
 NONE = "none"
 
 _MECHS = [
@@ -353,6 +364,7 @@ _MECHS = [
         ),
         coupled=("A_rel0", "B_rel0_per_s"),
         reduces_to=("serial_damping_constant", _r_se_is_one, _force_to_constant),
+        embeds=_constant_to_force,
         paper="Sect. 2.2.6, Figs. 6, 11, 12"),
     Mechanism(
         name="serial_damping_constant",

@@ -17,6 +17,7 @@ __all__ = ["Progress", "STAGES"]
 #: Stages of ``api.analyze`` and their share of a typical run's time (measured on the
 #: paper protocol; only the display depends on them).
 STAGES = {"base fit": 0.15, "screen": 0.30, "refine": 0.25, "held-out refits": 0.20, "polish": 0.0,
+          "nested starts": 0.0,
           "diagnose": 0.07, "report": 0.03}
 
 

@@ -10,7 +10,8 @@ each stage does, never the verdict it is heading for):
    the lowest in-sample cost fitted further from where the refinement stopped, so that
    no answer depends on an optimiser's budget running out;
 4. extend (``extend_top``): the mechanisms not yet refined are refined and scored too,
-   and the ones just refined polished;
+   and the ones just refined polished; then every smaller mechanism nested in a larger
+   one and the larger start from each other's fit (``_reduce_nested``);
 5. restarts (``restarts``): the base model fitted again from every one of ``restarts``
    starts drawn around the parameter file (``RESTART_SPREAD``); the best fit replaces
    ``none``'s if it is better;
@@ -97,6 +98,8 @@ def search(pr: Predictor, file_spec: ModelSpec, base_free, nopts: NuisanceOption
                           loo_iter=opts["loo_iter"], fresh_start=start, progress=prog)
         if more and opts["polish_nfev"] > 0:
             rk = _polish(rk, file_spec, opts, prog, only=more)
+    if opts["polish_nfev"] > 0:
+        rk = _reduce_nested(rk, file_spec, opts, prog)
     if opts["restarts"] > 0:
         rk = _restart_base(rk, pr, start, base_free, nopts, file_spec, opts, prog)
     prog.stage("verdict")
@@ -147,6 +150,50 @@ def _polish(rk, file_spec, opts, prog, only=None):
         return rk
     return _decide_again(rk, f"{' and '.join(dict.fromkeys(names))} were fitted further "
                              f"({opts['polish_nfev']} more evaluations)")
+
+
+def _reduce_nested(rk, file_spec, opts, prog):
+    """Each refined mechanism that contains a smaller one (``Mechanism.reduces_to``: force-
+    dependent serial damping is constant serial damping at R_SE = 1) and the smaller one
+    start from each other's fit: the smaller from the larger's at the reduced value
+    (``reduces_to``'s mapping), then the larger from the smaller's (``embeds``), each fitted
+    for ``polish_nfev`` evaluations and taken where that ends lower than its own fit. A
+    nested model's optimum is no worse than the other's fit carried into it, so a fit above
+    that is the optimiser's, not the model's, and the verdict's test of the larger over the
+    smaller (``verdict.NESTS``) would rest on it (measured, constant serial damping at
+    d_SE 8.3 N s/m: refined to chi^2/N 560 from the base fit's compensating parameters,
+    force-dependent damping 1.18 at R_SE 0.947, named; from the latter's fit constant damping
+    reached 1.08 at d_SE 8.33). Every pair is fitted in both directions whatever its starts
+    cost (the effort follows the budget). Returns the (re-decided) ranking."""
+    def refined(name):
+        c = rk.candidates.get(name)
+        return c is not None and c.stage == "refined" and c.fine is not None
+
+    pairs = [(name, m.reduces_to[0], m.reduces_to[2], m.embeds) for name, m in MECHANISMS.items()
+             if m.reduces_to is not None and refined(name) and refined(m.reduces_to[0])]
+    if not pairs:
+        return rk
+    steps = sum(1 + (emb is not None) for *_, emb in pairs)
+    prog.stage("nested starts", expected_ticks=steps * (opts["polish_nfev"] + 2))
+    taken = []
+    for larger, smaller, down, up in pairs:
+        for frm, to, mapping in ((larger, smaller, down), (smaller, larger, up)):
+            if mapping is None:
+                continue
+            src, c = rk.candidates[frm].fine, rk.candidates[to]
+            mech = MECHANISMS[to]
+            values = dict(mapping(src.spec, src.values))
+            for p in mech.parameters:       # the carried value inside the lab's bounds
+                values[p.spec.name] = min(max(float(values[p.spec.name]), p.spec.lower), p.spec.upper)
+            prob = FitProblem(c.fine.problem.predictor, mech.apply(src.spec, values), c.fine.problem.free,
+                              progress=prog, label=f"{to} from {frm}", nuisance=c.fine.problem.nuisance)
+            fr = fit(prob, max_nfev=opts["polish_nfev"])
+            if fr.cost_per_sample < c.fine.cost_per_sample:
+                _adopt(rk, c, fr, file_spec, opts)
+                taken.append(f"{to} from the {frm} fit (in-sample cost {fr.cost_per_sample:.4g} per residual)")
+    if not taken:
+        return rk
+    return _decide_again(rk, "refitted: " + "; ".join(taken))
 
 
 def _decide_again(rk, why: str):
