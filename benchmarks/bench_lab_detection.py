@@ -11,6 +11,7 @@ through the instrument models, hands the lab only the files (and the unperturbed
 config/table2.yaml) and records the verdict.
 
     python3 benchmarks/bench_lab_detection.py confusion --seeds 5   # every class, 5 draws each
+    python3 benchmarks/bench_lab_detection.py confusion --seeds 4 --first-seed 1   # draws 1-4 only
     python3 benchmarks/bench_lab_detection.py null --seeds 20       # false alarms on null data
     python3 benchmarks/bench_lab_detection.py null --coloured       # ... with AR(1) force noise and mains hum
     python3 benchmarks/bench_lab_detection.py sweep --seeds 3       # detection limits under nuisances
@@ -66,7 +67,7 @@ def correct(expected, named):
     return named == expected or (expected == "serial_damping_force_dependent" and named == "serial_damping_constant")
 
 
-def confusion(seeds, effort, workdir, only=None):
+def confusion(seeds, effort, workdir, only=None, first=0):
     classes = list(mechanism_names()) + [UNEXPLAINED]
     if only:
         unknown = set(only) - set(classes)
@@ -76,7 +77,7 @@ def confusion(seeds, effort, workdir, only=None):
     M = {a: {} for a in classes}
     times, rows = [], []
     for cls in classes:
-        for s in range(seeds):
+        for s in range(first, first + seeds):
             if cls == UNEXPLAINED:
                 truth, res, wall = one(workdir, s, out_of_library=OUT_OF_LIBRARY[s % len(OUT_OF_LIBRARY)], effort=effort)
             else:
@@ -154,12 +155,14 @@ def main(argv=None):
                     help="null: add AR(1) force noise (10-20 mN, phi 0.8-0.95) and 5-30 mN of 50 Hz hum")
     ap.add_argument("--classes", default=None, help="comma-separated subset of the confusion classes "
                                                     "(to split a run over processes)")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="confusion: the first draw (seeds FIRST..FIRST+SEEDS-1; to split a run over sessions)")
     a = ap.parse_args(argv)
     print(f"load average {os.getloadavg()}; effort {a.effort}; truths from lab.truth.draw_truth")
     with tempfile.TemporaryDirectory(prefix="bench_lab_") as wd:
         t0 = time.perf_counter()
         if a.what in ("confusion", "all"):
-            confusion(a.seeds or 5, a.effort, wd, a.classes.split(",") if a.classes else None)
+            confusion(a.seeds or 5, a.effort, wd, a.classes.split(",") if a.classes else None, first=a.first_seed)
         if a.what in ("null", "all"):
             null(a.seeds or 20, a.effort, wd, coloured=a.coloured)
         if a.what in ("sweep", "all"):
