@@ -9,7 +9,9 @@ dataset, takes its best candidate's fit, switches each other mechanism K on top 
 (``--nfev`` evaluations), refits it leave-one-group-out like every candidate, and prints
 K's fitted values, the in-sample chi^2/N of M + K against M's and the statistics of the
 per-group held-out gain of M + K over M (``evidence.gain_statistics``: mean, sign test,
-mean without the best group). Nothing here changes a verdict.
+mean without the best group). Its sign test counts every group with a positive gain (no tie
+width, where the evidence block ties a group within sqrt(2 / N_eff) of 0), so its p is at
+most the one the verdict would compute. Nothing here changes a verdict.
 
     python3 benchmarks/bench_lab_second_mechanism.py DATASET [--add coulomb_friction,series_compliance]
 """

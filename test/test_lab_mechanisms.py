@@ -139,6 +139,13 @@ def test_the_way_back_from_constant_to_force_dependent_serial_damping():
         assert sdf.reduces_to[2](spec, there)["d_SE_N_s_per_m"] == pytest.approx(d, rel=1e-12)
 
 
+def test_clip_moves_a_value_inside_the_bounds_and_keeps_one_inside():
+    p = M.BASE_PARAMETERS["A_rel0"]
+    assert p.clip(p.upper * 10) == p.upper and p.clip(p.lower - 1.0) == p.lower
+    mid = 0.5 * (p.lower + p.upper)
+    assert p.clip(mid) == mid
+
+
 def test_set_values_validates_through_the_core():
     spec = M.base_spec(load_config())
     with pytest.raises(ValueError, match="D_SE"):

@@ -149,7 +149,7 @@ def _prior_z(prob: FitProblem, prior_spec: ModelSpec | None) -> np.ndarray:
             v = get_value(prior_spec, p.path)
         else:
             v = get_value(prob.spec0, p.path)
-        vals[p.name] = min(max(v, p.lower), p.upper)
+        vals[p.name] = p.clip(v)
     return prob.z_of(vals)
 
 

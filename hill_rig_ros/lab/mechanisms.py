@@ -125,6 +125,10 @@ class ParameterSpec:
     def name(self) -> str:
         return self.path.split(".", 1)[1]
 
+    def clip(self, value: float) -> float:
+        """``value`` moved inside the lab's bounds (a start carried from elsewhere)."""
+        return min(max(float(value), self.lower), self.upper)
+
     def check(self, value: float) -> None:
         if not (math.isfinite(value) and self.lower <= value <= self.upper):
             raise ValueError(f"{self.name} = {value_text(value)} is out of the lab's bounds; allowed: "
@@ -255,10 +259,10 @@ class Mechanism:
     that have no effect once it is on (e.g. tau_q with Hatze activation); ``reduces_to``
     = (simpler mechanism, test on the fitted values and SDs, mapping of values) when a
     fitted special case makes the simpler one the honest answer (``embeds``: the way back).
-    ``nested``: with its
-    parameters at ``off`` the model *is* the base model (same simulation), so a fit of it
-    is also a fit of the base model (not so for the damped variants, whose concentric
-    branch extrapolates into the eccentric region differently, Sect. 2.2.3).
+    ``nested``: with its parameters at ``off`` the model *is* the base model (same
+    simulation), so a fit of it is also a fit of the base model (not so for the damped
+    variants, whose concentric branch extrapolates into the eccentric region differently,
+    Sect. 2.2.3).
     """
     name: str
     description: str

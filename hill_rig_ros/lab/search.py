@@ -184,7 +184,7 @@ def _reduce_nested(rk, file_spec, opts, prog):
             mech = MECHANISMS[to]
             values = dict(mapping(src.spec, src.values))
             for p in mech.parameters:       # the carried value inside the lab's bounds
-                values[p.spec.name] = min(max(float(values[p.spec.name]), p.spec.lower), p.spec.upper)
+                values[p.spec.name] = p.spec.clip(values[p.spec.name])
             prob = FitProblem(c.fine.problem.predictor, mech.apply(src.spec, values), c.fine.problem.free,
                               progress=prog, label=f"{to} from {frm}", nuisance=c.fine.problem.nuisance)
             fr = fit(prob, max_nfev=opts["polish_nfev"])
@@ -234,7 +234,7 @@ def _restart_base(rk, pr, start_spec, base_free, nopts, file_spec, opts, prog):
         for p in base_free:
             if p.path.startswith("muscle."):
                 v = float(get_value(start_spec, p.path)) * rng.uniform(1.0 - RESTART_SPREAD, 1.0 + RESTART_SPREAD)
-                start[p.path] = min(max(v, p.lower), p.upper)
+                start[p.path] = p.clip(v)
         prob = FitProblem(pr, set_values(start_spec, start), base_free, progress=prog,
                           label=f"base fit (restart {k + 1})", nuisance=nopts)
         try:
